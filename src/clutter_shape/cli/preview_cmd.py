@@ -1,0 +1,43 @@
+"""``clutter-shape preview``: a picture of a scene's views and fused cloud."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+from pathlib import Path
+
+from clutter_shape.dataset.reader import load_scene
+from clutter_shape.errors import ClutterShapeError
+from clutter_shape.geometry.pointcloud import fuse_scene
+from clutter_shape.viz.preview import preview_image
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser(
+        "preview",
+        help="picture of a scene: its views and its fused cloud by instance",
+        description="Read SCENE (our layout or plain BOP), fuse its depth into one cloud and write a PNG "
+        "with every view and the cloud coloured by ground-truth instance.",
+    )
+    parser.add_argument("scene", type=Path, help="scene folder, e.g. data/test/000000")
+    parser.add_argument("--out", type=Path, required=True, help="PNG file to write")
+    parser.add_argument("--tile-width", type=int, default=400, help="width of each tile in pixels (default 400)")
+    parser.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.tile_width < 32:
+        raise ClutterShapeError(f"--tile-width must be at least 32, got {args.tile_width}")
+    if args.out.suffix.lower() != ".png":
+        raise ClutterShapeError(f"--out must name a .png file, got {args.out}")
+    scene = load_scene(args.scene)
+    cloud = fuse_scene(scene)
+    image = preview_image(scene, cloud, args.tile_width)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=args.out.parent, suffix=".png")
+    with os.fdopen(fd, "wb") as handle:
+        image.save(handle, format="PNG")
+    os.replace(tmp, args.out)
+    print(f"{args.out}: {len(scene.views)} views, fused cloud of {len(cloud)} points")
+    return 0

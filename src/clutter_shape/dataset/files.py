@@ -1,0 +1,95 @@
+"""Reading and writing the file types of a dataset, with errors that name the file.
+
+Writers are deterministic: the same data gives the same bytes (sorted JSON keys, zip
+entries with a fixed timestamp), which the simulator's reproducibility relies on.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import tempfile
+import zipfile
+from pathlib import Path
+
+import numpy as np
+from PIL import Image, UnidentifiedImageError
+
+from clutter_shape.errors import ClutterShapeError
+
+_ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
+
+
+def load_json(path: Path) -> object:
+    """Parse a JSON file; missing or corrupt files raise ClutterShapeError."""
+    if not path.is_file():
+        raise ClutterShapeError(f"missing file: {path}")
+    try:
+        with open(path, encoding="utf-8") as handle:
+            return json.load(handle)
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ClutterShapeError(f"corrupt JSON in {path}: {exc}") from None
+
+
+def dumps_json(data: object) -> str:
+    return json.dumps(data, indent=1, sort_keys=True) + "\n"
+
+
+def save_json(path: Path, data: object) -> None:
+    path.write_text(dumps_json(data), encoding="utf-8")
+
+
+def save_json_atomic(path: Path, data: object) -> None:
+    """Write JSON to a temporary file beside ``path`` and rename it over ``path``."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    with os.fdopen(fd, "w", encoding="utf-8") as handle:
+        handle.write(dumps_json(data))
+    os.replace(tmp, path)
+
+
+def load_image(path: Path) -> np.ndarray:
+    """An image file as a numpy array (uint8 or uint16), errors naming the file."""
+    if not path.is_file():
+        raise ClutterShapeError(f"missing file: {path}")
+    try:
+        with Image.open(path) as image:
+            image.load()
+            if image.mode in ("I;16", "I;16B", "I"):
+                return np.asarray(image, dtype=np.uint16) if image.mode != "I" else np.asarray(image).astype(np.uint16)
+            return np.asarray(image)
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
+        raise ClutterShapeError(f"corrupt image {path}: {exc}") from None
+
+
+def save_png(path: Path, array: np.ndarray) -> None:
+    """Save (h, w, 3) uint8, (h, w) uint8 or (h, w) uint16 as PNG."""
+    if array.dtype == np.uint16:
+        image = Image.fromarray(array)  # mode I;16
+    elif array.dtype == np.uint8:
+        image = Image.fromarray(array)
+    else:
+        raise ValueError(f"cannot save {array.dtype} as PNG")
+    image.save(path, format="PNG", compress_level=1)
+
+
+def save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Like ``np.savez_compressed`` but byte-reproducible (fixed zip timestamps, sorted keys)."""
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as archive:
+        for key in sorted(arrays):
+            buffer = io.BytesIO()
+            np.lib.format.write_array(buffer, np.ascontiguousarray(arrays[key]), allow_pickle=False)
+            info = zipfile.ZipInfo(f"{key}.npy", date_time=_ZIP_EPOCH)
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = 0o644 << 16
+            archive.writestr(info, buffer.getvalue())
+
+
+def load_npz(path: Path) -> dict[str, np.ndarray]:
+    if not path.is_file():
+        raise ClutterShapeError(f"missing file: {path}")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {key: data[key] for key in data.files}
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise ClutterShapeError(f"corrupt archive {path}: {exc}") from None

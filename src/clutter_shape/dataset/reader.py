@@ -1,0 +1,218 @@
+"""Reading a scene: our layout, or any BOP split with world-to-camera poses.
+
+A plain BOP multi-view split (several images of one static scene, each with
+``cam_R_w2c`` / ``cam_t_w2c`` in ``scene_camera.json``) reads as one multi-view scene;
+``scene_objects.json`` and ``gt_shapes.npz`` are then absent and their fields are None.
+Images load lazily, so opening a scene is cheap; every missing or corrupt file raises
+ClutterShapeError naming it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from clutter_shape.dataset import layout
+from clutter_shape.dataset.files import load_image, load_json, load_npz
+from clutter_shape.errors import ClutterShapeError
+from clutter_shape.geometry.camera import Camera
+from clutter_shape.geometry.transforms import make_transform
+from clutter_shape.objects.deformation import Deformation
+
+_RGB_EXTENSIONS = ("png", "jpg", "jpeg", "tif")
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectGT:
+    """Ground truth of one instance from ``scene_objects.json`` (our layout only)."""
+
+    inst_id: int
+    obj_id: int
+    category: str
+    source_model: str
+    T_world_obj: np.ndarray
+    extent: np.ndarray
+    deformation: Deformation
+
+
+@dataclass(frozen=True, eq=False)
+class ViewData:
+    """One view of a scene; images are read on first access."""
+
+    scene_dir: Path
+    view_id: int
+    camera: Camera
+    depth_scale: float
+    gt_obj_ids: list[int] = field(default_factory=list)
+    """obj_id of each scene_gt entry (instance order), empty without scene_gt.json."""
+
+    @cached_property
+    def rgb(self) -> np.ndarray:
+        """(h, w, 3) uint8."""
+        for ext in _RGB_EXTENSIONS:
+            path = layout.rgb_path(self.scene_dir, self.view_id, ext)
+            if path.is_file():
+                break
+        else:
+            raise ClutterShapeError(f"missing file: {layout.rgb_path(self.scene_dir, self.view_id)}")
+        image = load_image(path)
+        if image.ndim == 2:
+            image = np.repeat(image[..., None], 3, axis=2)
+        image = image[..., :3]
+        self._check_shape(image.shape[:2], path)
+        return image
+
+    @cached_property
+    def depth(self) -> np.ndarray:
+        """(h, w) float64 metres, 0 = no measurement."""
+        path = layout.depth_path(self.scene_dir, self.view_id)
+        raw = load_image(path)
+        if raw.ndim != 2:
+            raise ClutterShapeError(f"depth image {path} must have one channel, has shape {raw.shape}")
+        self._check_shape(raw.shape, path)
+        if not np.any(raw):
+            raise ClutterShapeError(f"empty depth image {path}: no pixel has a measurement")
+        return raw.astype(np.float64) * self.depth_scale / 1000.0
+
+    def mask_visib(self, gt_index: int) -> np.ndarray:
+        """(h, w) bool visible mask of scene_gt entry ``gt_index``."""
+        path = layout.mask_visib_path(self.scene_dir, self.view_id, gt_index)
+        mask = load_image(path)
+        if mask.ndim == 3:
+            mask = mask[..., 0]
+        self._check_shape(mask.shape, path)
+        return mask > 127
+
+    @cached_property
+    def labels(self) -> np.ndarray:
+        """(h, w) int32 instance index of each pixel from the visible masks, -1 for none."""
+        labels = np.full((self.camera.height, self.camera.width), -1, dtype=np.int32)
+        for index in range(len(self.gt_obj_ids)):
+            labels[self.mask_visib(index)] = index
+        return labels
+
+    def _check_shape(self, shape: tuple[int, ...], path: Path) -> None:
+        if tuple(shape) != (self.camera.height, self.camera.width):
+            raise ClutterShapeError(
+                f"{path} is {shape[1]}x{shape[0]}, scene_camera.json says {self.camera.width}x{self.camera.height}"
+            )
+
+
+@dataclass(frozen=True, eq=False)
+class SceneData:
+    path: Path
+    views: list[ViewData]
+    objects: list[ObjectGT] | None
+    """None for a plain BOP split without scene_objects.json."""
+    seed: int | None = None
+
+    @property
+    def name(self) -> str:
+        return self.path.name
+
+    @cached_property
+    def gt_shapes(self) -> dict[int, np.ndarray]:
+        """inst_id -> (P, 3) float32 canonical-frame points of the complete shape."""
+        data = load_npz(self.path / layout.GT_SHAPES)
+        shapes = {}
+        for obj in self.objects or []:
+            key = layout.gt_shape_key(obj.inst_id)
+            if key not in data:
+                raise ClutterShapeError(f"{self.path / layout.GT_SHAPES} has no {key}")
+            shapes[obj.inst_id] = data[key].astype(np.float32)
+        return shapes
+
+
+def _matrix(entry: dict, key: str, shape: tuple[int, ...], where: str) -> np.ndarray:
+    if key not in entry:
+        raise ClutterShapeError(f"{where}: no {key!r}")
+    try:
+        return np.asarray(entry[key], dtype=np.float64).reshape(shape)
+    except (TypeError, ValueError):
+        raise ClutterShapeError(f"{where}: {key!r} must hold {int(np.prod(shape))} numbers") from None
+
+
+def _camera_from_bop(entry: dict, where: str, fallback_size: tuple[int, int] | None) -> tuple[Camera, float]:
+    if not isinstance(entry, dict):
+        raise ClutterShapeError(f"{where}: must be a mapping")
+    if "cam_R_w2c" not in entry or "cam_t_w2c" not in entry:
+        raise ClutterShapeError(f"{where}: no cam_R_w2c / cam_t_w2c (a multi-view scene needs camera poses)")
+    K = _matrix(entry, "cam_K", (3, 3), where)
+    rotation = _matrix(entry, "cam_R_w2c", (3, 3), where)
+    translation = _matrix(entry, "cam_t_w2c", (3,), where) / 1000.0
+    if "width" in entry and "height" in entry:
+        width, height = int(entry["width"]), int(entry["height"])
+    elif fallback_size is not None:
+        width, height = fallback_size
+    else:
+        raise ClutterShapeError(f"{where}: no width / height")
+    depth_scale = float(entry.get("depth_scale", 1.0))
+    return Camera(K, rotation, translation, width, height), depth_scale
+
+
+def _image_size(scene: Path, view_id: int) -> tuple[int, int] | None:
+    path = layout.depth_path(scene, view_id)
+    if not path.is_file():
+        return None
+    image = load_image(path)
+    return image.shape[1], image.shape[0]
+
+
+def load_scene(path: str | Path) -> SceneData:
+    """Open a scene folder (ours or plain BOP)."""
+    path = Path(path)
+    if not path.is_dir():
+        raise ClutterShapeError(f"scene folder not found: {path}")
+    cameras = load_json(path / layout.SCENE_CAMERA)
+    if not isinstance(cameras, dict) or not cameras:
+        raise ClutterShapeError(f"{path / layout.SCENE_CAMERA}: lists no views")
+    gt = load_json(path / layout.SCENE_GT) if (path / layout.SCENE_GT).is_file() else {}
+    if not isinstance(gt, dict):
+        raise ClutterShapeError(f"{path / layout.SCENE_GT}: must be a mapping of view ids")
+    views = []
+    for key in sorted(cameras, key=lambda k: int(k) if str(k).isdigit() else -1):
+        if not str(key).isdigit():
+            raise ClutterShapeError(f"{path / layout.SCENE_CAMERA}: view id {key!r} is not an integer")
+        view_id = int(key)
+        where = f"{path / layout.SCENE_CAMERA} view {key}"
+        camera, depth_scale = _camera_from_bop(cameras[key], where, _image_size(path, view_id))
+        entries = gt.get(key, [])
+        obj_ids = [int(e["obj_id"]) for e in entries] if isinstance(entries, list) else []
+        views.append(ViewData(path, view_id, camera, depth_scale, obj_ids))
+    objects, seed = None, None
+    objects_path = path / layout.SCENE_OBJECTS
+    if objects_path.is_file():
+        data = load_json(objects_path)
+        try:
+            objects = [
+                ObjectGT(
+                    inst_id=int(o["inst_id"]),
+                    obj_id=int(o["obj_id"]),
+                    category=str(o["category"]),
+                    source_model=str(o["source_model"]),
+                    T_world_obj=np.asarray(o["T_world_obj"], dtype=np.float64).reshape(4, 4),
+                    extent=np.asarray(o["extent"], dtype=np.float64).reshape(3),
+                    deformation=Deformation.from_json(o["deformation"]),
+                )
+                for o in data["instances"]  # type: ignore[index]
+            ]
+            seed = data.get("seed")  # type: ignore[union-attr]
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ClutterShapeError(f"{objects_path}: malformed instance entry ({exc})") from None
+    return SceneData(path=path, views=views, objects=objects, seed=seed)
+
+
+def scene_dirs(split: str | Path) -> list[Path]:
+    """The complete scene folders of a split, in order (temporary folders skipped)."""
+    split = Path(split)
+    if not split.is_dir():
+        raise ClutterShapeError(f"split folder not found: {split}")
+    return sorted(p for p in split.iterdir() if p.is_dir() and not p.name.startswith(layout.TMP_PREFIX))
+
+
+def object_pose_in_camera(view: ViewData, obj: ObjectGT) -> np.ndarray:
+    """T_cam_obj (4, 4) of an instance in a view."""
+    return make_transform(view.camera.R_w2c, view.camera.t_w2c) @ obj.T_world_obj

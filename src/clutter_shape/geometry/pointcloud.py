@@ -1,0 +1,104 @@
+"""The fused observed cloud (spec section 4): every view's depth back-projected to the
+world, cropped to the workspace, table removed, voxel-downsampled. All numpy, no loops
+over points.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from clutter_shape.dataset.reader import SceneData, ViewData
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    """Defaults of the fused cloud; metres, world frame (z up, table top z = 0)."""
+
+    crop_min: tuple[float, float, float] = (-0.3, -0.3, 0.003)
+    """Lower corner of the kept box. z = 3 mm removes the table (spec section 4); x and y
+    reach 0.1 m past the 0.4 m walls, where objects may rest after the walls go."""
+    crop_max: tuple[float, float, float] = (0.3, 0.3, 0.5)
+    voxel_size: float = 0.004
+    """Edge of the downsampling voxel (spec default 4 mm); 0 keeps every point."""
+
+
+@dataclass(frozen=True, eq=False)
+class FusedCloud:
+    """A scene's fused observed cloud."""
+
+    points: np.ndarray
+    """(n, 3) float32 world coordinates, metres (voxel centroids)."""
+    colors: np.ndarray
+    """(n, 3) uint8 mean RGB of the pixels in each voxel."""
+    labels: np.ndarray
+    """(n,) int32 ground-truth instance index (scene_gt order): the majority label of the
+    pixels in the voxel, taken from the visible masks of the views that saw them; -1
+    where no mask covers the majority, or when the scene has no masks."""
+    counts: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int32))
+    """(n,) int32 number of pixels merged into each point."""
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+
+def backproject_view(view: ViewData, with_labels: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """World points (n, 3) float64, colours (n, 3) uint8 and labels (n,) int32 of one view's valid pixels."""
+    points, pixels = view.camera.backproject(view.depth)
+    colors = view.rgb.reshape(-1, 3)[pixels]
+    if with_labels and view.gt_obj_ids:
+        labels = view.labels.reshape(-1)[pixels]
+    else:
+        labels = np.full(len(pixels), -1, dtype=np.int32)
+    return points, colors, labels
+
+
+def crop(points: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """(n,) bool: points inside the axis-aligned box [lower, upper]."""
+    return np.all((points >= lower) & (points <= upper), axis=1)
+
+
+def voxel_downsample(
+    points: np.ndarray, colors: np.ndarray, labels: np.ndarray, voxel_size: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Merge the points of each voxel: centroid, mean colour, majority label, count.
+
+    Ties between labels go to the smallest label, so the result is deterministic.
+    Output is ordered by voxel index (x-major), independent of the input order.
+    """
+    if len(points) == 0:
+        return (np.zeros((0, 3)), np.zeros((0, 3), np.uint8), np.zeros(0, np.int32), np.zeros(0, np.int32))
+    cells = np.floor(points / voxel_size).astype(np.int64)
+    _, inverse, counts = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    n = len(counts)
+    centroids = np.stack([np.bincount(inverse, weights=points[:, j], minlength=n) for j in range(3)], axis=1)
+    centroids /= counts[:, None]
+    mean_colors = np.stack([np.bincount(inverse, weights=colors[:, j], minlength=n) for j in range(3)], axis=1)
+    mean_colors = np.rint(mean_colors / counts[:, None]).astype(np.uint8)
+    # Majority label: count (voxel, label) pairs, keep the most frequent pair per voxel.
+    pairs, pair_counts = np.unique(np.stack([inverse, labels.astype(np.int64)], axis=1), axis=0, return_counts=True)
+    order = np.lexsort((pairs[:, 1], -pair_counts, pairs[:, 0]))
+    first = order[np.r_[True, pairs[order[1:], 0] != pairs[order[:-1], 0]]]
+    majority = np.empty(n, dtype=np.int32)
+    majority[pairs[first, 0]] = pairs[first, 1]
+    return centroids, mean_colors, majority, counts.astype(np.int32)
+
+
+def fuse_scene(scene: SceneData, config: FusionConfig | None = None, with_labels: bool = True) -> FusedCloud:
+    """The fused observed cloud of a scene, with ground-truth labels when it has masks."""
+    config = config or FusionConfig()
+    parts = [backproject_view(view, with_labels) for view in scene.views]
+    points = np.concatenate([p[0] for p in parts])
+    colors = np.concatenate([p[1] for p in parts])
+    labels = np.concatenate([p[2] for p in parts])
+    keep = crop(points, np.asarray(config.crop_min), np.asarray(config.crop_max))
+    points, colors, labels = points[keep], colors[keep], labels[keep]
+    if config.voxel_size > 0:
+        points, colors, labels, counts = voxel_downsample(points, colors, labels, config.voxel_size)
+    else:
+        counts = np.ones(len(points), dtype=np.int32)
+    return FusedCloud(
+        points=points.astype(np.float32), colors=colors.astype(np.uint8), labels=labels.astype(np.int32), counts=counts
+    )

@@ -1,0 +1,91 @@
+"""The canonical object frame (spec section 1), computed from a mesh.
+
+Origin at the bounding-box centre, z along the object's up or symmetry axis, x along
+the longest horizontal extent (the tightest rectangle around the footprint). Signs are
+fixed by one rule: each free axis points to where the bounding box reaches further
+past the surface centroid, which turns a mug's x towards its handle.
+
+The built-in library stores these transforms (``tools/build_ycb_library.py``); user
+libraries compute them when loaded, with this same code.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+from clutter_shape.objects.categories import UpRule, XRule
+
+
+def _area_weighted_centroid_and_cov(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
+    centers = mesh.triangles_center
+    weights = mesh.area_faces / mesh.area_faces.sum()
+    mean = weights @ centers
+    diff = centers - mean
+    cov = (diff * weights[:, None]).T @ diff
+    return mean, cov
+
+
+def _rotation_z_to(axis: np.ndarray) -> np.ndarray:
+    """A rotation (3, 3) whose third row is ``axis``: applied to points it maps ``axis`` to +z."""
+    z = axis / np.linalg.norm(axis)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return np.stack([x, y, z])
+
+
+def canonical_transform(mesh: trimesh.Trimesh, up: UpRule = "mesh_z", x_axis: XRule = "footprint") -> np.ndarray:
+    """The transform T_canon_from_mesh (4, 4) float64 that puts ``mesh`` in its canonical frame.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        The model in metres, in its own frame.
+    up : {"mesh_z", "longest"}
+        ``mesh_z`` keeps the mesh's z as up; ``longest`` takes the principal axis of
+        largest area-weighted spread (for objects whose symmetry axis lies flat).
+    x_axis : {"footprint", "handle"}
+        ``footprint``: long side of the tightest footprint rectangle; ``handle``: towards
+        the footprint point farthest from the vertical axis through the centroid.
+    """
+    centroid, cov = _area_weighted_centroid_and_cov(mesh)
+    if up == "mesh_z":
+        rot = np.eye(3)
+    elif up == "longest":
+        _, vecs = np.linalg.eigh(cov)
+        rot = _rotation_z_to(vecs[:, -1])
+    else:
+        raise ValueError(f"unknown up rule {up!r}")
+
+    pts = mesh.vertices @ rot.T
+    if x_axis == "handle":
+        offsets = pts[:, :2] - (rot @ centroid)[:2]
+        far = offsets[np.argmax(np.einsum("ij,ij->i", offsets, offsets))]
+        angle = -np.arctan2(far[1], far[0])
+    elif x_axis == "footprint":
+        # Tightest rectangle around the footprint; its long side becomes x.
+        to_rect, rect_extent = trimesh.bounds.oriented_bounds_2D(pts[:, :2])
+        angle = np.arctan2(to_rect[1, 0], to_rect[0, 0])
+        if rect_extent[1] > rect_extent[0]:
+            angle += np.pi / 2
+    else:
+        raise ValueError(f"unknown x rule {x_axis!r}")
+    c, s = np.cos(angle), np.sin(angle)
+    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ rot
+
+    pts = mesh.vertices @ rot.T
+    box_centre = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
+    reach = box_centre - rot @ centroid
+    if x_axis == "footprint" and reach[0] < 0:  # turn 180 degrees about z
+        rot = np.diag([-1.0, -1.0, 1.0]) @ rot
+    if up == "longest" and reach[2] < 0:  # turn 180 degrees about x
+        rot = np.diag([1.0, -1.0, -1.0]) @ rot
+
+    pts = mesh.vertices @ rot.T
+    box_centre = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
+    transform = np.eye(4)
+    transform[:3, :3] = rot
+    transform[:3, 3] = -box_centre
+    return transform

@@ -1,0 +1,173 @@
+"""Generating a split: many scenes, resumable, deterministic, over worker processes."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import re
+import shutil
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from clutter_shape.dataset import layout
+from clutter_shape.dataset.manifest import new_manifest, register_split
+from clutter_shape.dataset.writer import write_scene
+from clutter_shape.errors import ClutterShapeError
+from clutter_shape.objects.library import InstanceSet, load_library
+from clutter_shape.sim.config import SimulationConfig
+from clutter_shape.sim.simulator import Simulator, scene_seed
+
+PRESETS: dict[str, tuple[int, int]] = {"easy": (5, 5), "normal": (10, 10), "hard": (15, 15), "random": (5, 15)}
+"""Object counts of the paper's clutter levels."""
+
+
+def parse_object_range(text: str, max_objects: int) -> tuple[int, int]:
+    """``"5-15"``, ``"10"`` or a preset name -> (A, B), checked against ``max_objects``."""
+    text = text.strip()
+    if text in PRESETS:
+        low, high = PRESETS[text]
+    else:
+        match = re.fullmatch(r"(-?\d+)(?:\s*-\s*(-?\d+))?", text)
+        if match is None:
+            raise ClutterShapeError(f"--objects {text!r}: expected N, A-B or one of {', '.join(PRESETS)}")
+        low = int(match.group(1))
+        high = int(match.group(2)) if match.group(2) is not None else low
+    if low < 1:
+        raise ClutterShapeError(f"--objects {text}: a scene needs at least 1 object")
+    if low > high:
+        raise ClutterShapeError(f"--objects {text}: A ({low}) must not exceed B ({high})")
+    if high > max_objects:
+        raise ClutterShapeError(f"--objects {text}: at most {max_objects} objects fit the workspace")
+    return low, high
+
+
+def default_instances(split: str) -> InstanceSet:
+    """Held-out instances for splits named ``test...``, training instances otherwise."""
+    return "test" if split.startswith("test") else "train"
+
+
+@dataclass(frozen=True)
+class GenerationJob:
+    """Everything a worker needs to make scenes of one split."""
+
+    split_dir: Path
+    library_path: str | None
+    instances: InstanceSet
+    objects: tuple[int, int]
+    seed: int
+    config: SimulationConfig
+
+
+_WORKER: tuple[GenerationJob, Simulator] | None = None
+
+
+def _init_worker(job: GenerationJob) -> None:
+    global _WORKER
+    _WORKER = (job, Simulator(load_library(job.library_path), job.instances, job.config))
+
+
+def _make_scene(index: int) -> int:
+    assert _WORKER is not None, "worker not initialised"
+    job, simulator = _WORKER
+    low, high = job.objects
+    count = int(np.random.default_rng([job.seed, index, 1]).integers(low, high + 1))
+    record = simulator.simulate(count, scene_seed(job.seed, index))
+    write_scene(job.split_dir, index, record, job.config.rig.depth_scale)
+    return index
+
+
+def _remove_stale_temporaries(split_dir: Path) -> None:
+    """Delete half-written scenes of runs that are no longer alive."""
+    for path in split_dir.glob(f"{layout.TMP_PREFIX}*"):
+        pid = path.name.rsplit("-", 1)[-1]
+        if pid.isdigit() and int(pid) != os.getpid() and _alive(int(pid)):
+            continue
+        shutil.rmtree(path, ignore_errors=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _run(job: GenerationJob, todo: list[int], workers: int) -> Iterator[int]:
+    if workers == 1 or len(todo) == 1:
+        _init_worker(job)
+        try:
+            for index in todo:
+                yield _make_scene(index)
+        finally:
+            global _WORKER
+            if _WORKER is not None:
+                _WORKER[1].close()
+                _WORKER = None
+        return
+    context = mp.get_context("spawn")  # no PyBullet state is inherited across a fork
+    with context.Pool(min(workers, len(todo)), initializer=_init_worker, initargs=(job,)) as pool:
+        yield from pool.imap_unordered(_make_scene, todo)
+
+
+def generate_split(
+    out: Path,
+    split: str,
+    scenes: int,
+    objects: tuple[int, int],
+    seed: int,
+    instances: InstanceSet | None = None,
+    library_path: str | None = None,
+    workers: int = 1,
+    config: SimulationConfig | None = None,
+    progress: bool = True,
+) -> list[int]:
+    """Write ``scenes`` scenes into ``out/split``, skipping complete ones; returns the new indices.
+
+    Scene ``i`` depends only on ``seed`` and ``i``: a resumed, a parallel and a serial run
+    write identical files.
+    """
+    config = config or SimulationConfig()
+    if scenes < 1:
+        raise ClutterShapeError(f"--scenes must be at least 1, got {scenes}")
+    if workers < 1:
+        raise ClutterShapeError(f"--workers must be at least 1, got {workers}")
+    if not re.fullmatch(r"[A-Za-z0-9_][A-Za-z0-9_.-]*", split):
+        raise ClutterShapeError(f"--split {split!r}: use letters, digits, '_', '-' and '.'")
+    if seed < 0:
+        raise ClutterShapeError(f"--seed must be non-negative, got {seed}")
+    low, high = objects
+    if low < 1 or low > high or high > config.workspace.max_objects:
+        raise ClutterShapeError(f"objects {low}-{high}: need 1 <= A <= B <= {config.workspace.max_objects}")
+    if out.exists() and not out.is_dir():
+        raise ClutterShapeError(f"{out} exists and is not a folder")
+    instances = instances or default_instances(split)
+
+    library = load_library(library_path)
+    library.verify()
+    library.instance_pool(instances)  # fails early if the set is empty
+
+    out.mkdir(parents=True, exist_ok=True)
+    manifest = new_manifest(config.rig.to_json(), library.to_json(), config.to_json())
+    settings = {"scenes": scenes, "objects": [low, high], "seed": seed, "instances": instances}
+    register_split(out, manifest, split, settings)
+    split_dir = out / split
+    split_dir.mkdir(exist_ok=True)
+    _remove_stale_temporaries(split_dir)
+
+    todo = [i for i in range(scenes) if not (split_dir / layout.scene_name(i)).is_dir()]
+    job = GenerationJob(split_dir, library_path, instances, (low, high), seed, config)
+    done = []
+    with tqdm(
+        total=scenes, initial=scenes - len(todo), desc=f"simulate {split}", unit="scene", disable=not progress
+    ) as bar:
+        for index in _run(job, todo, workers):
+            done.append(index)
+            bar.update(1)
+    return sorted(done)

@@ -1,0 +1,66 @@
+"""Random choices of a scene: which instances, where they drop, how they are lit."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from clutter_shape.objects.categories import get_category
+from clutter_shape.objects.deformation import Deformation, DeformationConfig
+from clutter_shape.objects.library import ObjectModel
+from clutter_shape.sim.render import Light
+
+
+@dataclass(frozen=True)
+class InstanceSpec:
+    model: ObjectModel
+    deformation: Deformation
+    colour: tuple[float, float, float]
+    held_out: bool
+
+
+def sample_instances(
+    rng: np.random.Generator,
+    pool: list[tuple[ObjectModel, bool]],
+    count: int,
+    deformation: DeformationConfig,
+    colour_range: tuple[float, float],
+) -> list[InstanceSpec]:
+    """Draw ``count`` instances: a category uniformly, then one of its models uniformly.
+
+    Drawing the category first keeps a category with one model (mug) as frequent as one
+    with seven (cup), which the per-category metrics need.
+    """
+    by_category: dict[str, list[tuple[ObjectModel, bool]]] = {}
+    for entry in pool:
+        by_category.setdefault(entry[0].category, []).append(entry)
+    categories = sorted(by_category)
+    specs = []
+    for _ in range(count):
+        choices = by_category[categories[rng.integers(len(categories))]]
+        model, held_out = choices[rng.integers(len(choices))]
+        symmetric = get_category(model.category).symmetric
+        specs.append(
+            InstanceSpec(
+                model=model,
+                deformation=deformation.sample(rng, symmetric=symmetric, held_out=held_out),
+                colour=tuple(float(c) for c in rng.uniform(*colour_range, size=3)),  # type: ignore[arg-type]
+                held_out=held_out,
+            )
+        )
+    return specs
+
+
+def random_quaternion(rng: np.random.Generator) -> np.ndarray:
+    """(4,) unit quaternion (x, y, z, w), uniform over rotations."""
+    q = rng.normal(size=4)
+    return q / np.linalg.norm(q)
+
+
+def random_light(rng: np.random.Generator) -> Light:
+    """A light from a random direction at least 30 degrees above the table."""
+    azimuth = rng.uniform(0, 2 * np.pi)
+    elevation = np.deg2rad(rng.uniform(30, 90))
+    direction = (np.cos(azimuth) * np.cos(elevation), np.sin(azimuth) * np.cos(elevation), np.sin(elevation))
+    return Light(direction=tuple(float(d) for d in direction), ambient=float(rng.uniform(0.5, 0.7)))  # type: ignore[arg-type]

@@ -1,0 +1,51 @@
+"""A one-picture summary of a scene: the five views and the fused cloud by instance."""
+
+from __future__ import annotations
+
+import numpy as np
+from PIL import Image, ImageDraw
+
+from clutter_shape.dataset.reader import SceneData
+from clutter_shape.geometry.camera import Camera, look_at
+from clutter_shape.geometry.pointcloud import FusedCloud
+from clutter_shape.viz.splat import label_palette, splat_points
+
+UNLABELLED = (150, 150, 150)
+
+
+def cloud_camera(width: int, height: int) -> Camera:
+    """An oblique virtual camera that frames the 0.4 m workspace."""
+    focal = 1.3 * width
+    K = np.array([[focal, 0, (width - 1) / 2], [0, focal, (height - 1) / 2], [0, 0, 1.0]])
+    rotation, translation = look_at(np.array([0.55, -0.55, 0.6]), np.array([0.0, 0.0, 0.03]))
+    return Camera(K, rotation, translation, width, height)
+
+
+def cloud_image(cloud: FusedCloud, width: int, height: int) -> np.ndarray:
+    """(h, w, 3) uint8 picture of the cloud, coloured by ground-truth instance when labelled."""
+    if np.any(cloud.labels >= 0):
+        palette = label_palette(int(cloud.labels.max()) + 1)
+        colors = np.where(cloud.labels[:, None] >= 0, palette[np.maximum(cloud.labels, 0)], UNLABELLED)
+    else:
+        colors = cloud.colors
+    return splat_points(cloud_camera(width, height), cloud.points, colors.astype(np.uint8), radius=1)
+
+
+def preview_image(scene: SceneData, cloud: FusedCloud, tile_width: int = 400) -> Image.Image:
+    """The scene's views and its fused cloud in a grid of 3 columns, each tile captioned."""
+    tile_height = round(tile_width * scene.views[0].camera.height / scene.views[0].camera.width)
+    tiles = [
+        (Image.fromarray(view.rgb).resize((tile_width, tile_height), Image.BILINEAR), f"view {view.view_id}")
+        for view in scene.views
+    ]
+    tiles.append((Image.fromarray(cloud_image(cloud, tile_width, tile_height)), f"fused cloud, {len(cloud)} points"))
+    columns = 3
+    rows = (len(tiles) + columns - 1) // columns
+    canvas = Image.new("RGB", (columns * tile_width, rows * tile_height), (255, 255, 255))
+    draw = ImageDraw.Draw(canvas)
+    for index, (tile, caption) in enumerate(tiles):
+        x, y = (index % columns) * tile_width, (index // columns) * tile_height
+        canvas.paste(tile, (x, y))
+        draw.rectangle([x, y, x + 8 + 7 * len(caption), y + 16], fill=(255, 255, 255))
+        draw.text((x + 4, y + 2), caption, fill=(0, 0, 0))
+    return canvas

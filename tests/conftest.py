@@ -1,0 +1,39 @@
+"""Shared fixtures: small datasets simulated once per test session with the real simulator."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from clutter_shape.sim.generate import generate_split
+
+TEN_OBJECT_SEED = 11
+
+
+@pytest.fixture(scope="session")
+def ten_object_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A dataset with one freshly simulated 10-object scene of held-out instances."""
+    root = tmp_path_factory.mktemp("ten") / "data"
+    generate_split(root, "test", scenes=1, objects=(10, 10), seed=TEN_OBJECT_SEED, progress=False)
+    return root
+
+
+@pytest.fixture(scope="session")
+def ten_object_scene(ten_object_dataset: Path) -> Path:
+    return ten_object_dataset / "test" / "000000"
+
+
+def point_to_surface(points: np.ndarray, surface_samples: np.ndarray, k: int = 8) -> np.ndarray:
+    """Distance of each point to a surface given by dense samples: to the plane fitted to
+    its k nearest samples. Unlike the plain nearest-sample distance it does not grow
+    with the sample spacing, so it measures how far a point is off the true surface."""
+    _, index = cKDTree(surface_samples).query(points, k=k)
+    neighbours = surface_samples[index]
+    centre = neighbours.mean(axis=1)
+    spread = neighbours - centre[:, None]
+    _, vectors = np.linalg.eigh(np.einsum("nki,nkj->nij", spread, spread))
+    normal = vectors[:, :, 0]
+    return np.abs(np.einsum("ni,ni->n", points - centre, normal))
