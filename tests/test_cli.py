@@ -120,3 +120,23 @@ def test_console_script_keeps_stdout_and_stderr_clean(tmp_path):
     assert result.stderr.strip().splitlines() == [
         "clutter-shape simulate: error: --objects 0: a scene needs at least 1 object"
     ]
+
+
+def test_unwritable_outputs_are_one_line_errors(capsys, scene_copy, tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    args = ["simulate", blocker / "data", "--split", "s", "--scenes", "1", "--objects", "5", "--seed", "0"]
+    assert_one_line_error(*run_cli(capsys, *args)[::2], str(blocker))
+    assert_one_line_error(*run_cli(capsys, "preview", scene_copy, "--out", blocker / "p.png")[::2], str(blocker))
+    folder = tmp_path / "folder.png"
+    folder.mkdir()
+    assert_one_line_error(*run_cli(capsys, "preview", scene_copy, "--out", folder)[::2], "is a folder")
+    assert list(tmp_path.glob("*.tmp")) == [] and list(tmp_path.glob(".*.tmp")) == []
+
+
+def test_too_many_workers(capsys, tmp_path):
+    import os
+
+    args = ["simulate", tmp_path / "d", "--split", "s", "--scenes", "1", "--objects", "5", "--seed", "0"]
+    code, _, err = run_cli(capsys, *args, "--workers", str((os.cpu_count() or 1) + 1))
+    assert_one_line_error(code, err, "CPUs")

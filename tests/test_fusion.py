@@ -32,8 +32,9 @@ def test_fused_cloud_is_cropped_table_free_and_voxelised(cloud):
     assert 5000 < len(cloud) < 60000
     assert cloud.points.dtype == np.float32 and cloud.colors.dtype == np.uint8 and cloud.labels.dtype == np.int32
     assert cloud.points[:, 2].min() >= config.crop_min[2]
-    assert np.all(cloud.points >= np.asarray(config.crop_min) - 1e-6)
-    assert np.all(cloud.points <= np.asarray(config.crop_max) + 1e-6)
+    assert np.allclose(config.crop_min, [-0.3, -0.3, 0.003]) and np.allclose(config.crop_max, [0.3, 0.3, 0.5])
+    assert np.all(cloud.points >= config.crop_min - 1e-6)
+    assert np.all(cloud.points <= config.crop_max + 1e-6)
     cells = np.floor(cloud.points.astype(np.float64) / config.voxel_size).astype(np.int64)
     assert len(np.unique(cells, axis=0)) >= 0.98 * len(cloud)  # one point per voxel (float32 rounding aside)
 
@@ -128,3 +129,58 @@ def test_missing_scene_and_split_folders(tmp_path):
         load_scene(tmp_path)
     with pytest.raises(ClutterShapeError, match="split folder not found"):
         scene_dirs(tmp_path / "nope")
+
+
+def _bop_copy(ten_object_scene, tmp_path):
+    bop = tmp_path / "bop" / "000000"
+    shutil.copytree(ten_object_scene, bop)
+    for name in (layout.SCENE_OBJECTS, layout.GT_SHAPES):
+        (bop / name).unlink()
+    return bop
+
+
+def test_plain_bop_entries_are_matched_across_views_by_pose(scene, cloud, ten_object_scene, tmp_path):
+    """BOP does not promise one entry order in every view: reorder view 3's entries (and
+    its mask files) and the fused labels must not change."""
+    bop = _bop_copy(ten_object_scene, tmp_path)
+    gt = json.loads((bop / layout.SCENE_GT).read_text())
+    order = list(range(len(gt["3"])))[::-1]
+    gt["3"] = [gt["3"][i] for i in order]
+    (bop / layout.SCENE_GT).write_text(json.dumps(gt))
+    for new, old in enumerate(order):
+        shutil.copy(layout.mask_visib_path(ten_object_scene, 3, old), layout.mask_visib_path(bop, 3, new))
+    plain = load_scene(bop)
+    assert plain.views[3].gt_instances == order
+    assert np.array_equal(fuse_scene(plain).labels, cloud.labels)
+
+
+def test_plain_bop_without_masks_has_unlabelled_points(cloud, ten_object_scene, tmp_path):
+    bop = _bop_copy(ten_object_scene, tmp_path)
+    shutil.rmtree(bop / layout.MASK_VISIB_DIR)
+    fused = fuse_scene(load_scene(bop))
+    assert np.array_equal(fused.points, cloud.points)
+    assert np.all(fused.labels == -1)
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda c, g: c["0"].update(width="abc"), "must be numbers"),
+        (lambda c, g: c["0"].update(depth_scale=None), "must be numbers"),
+        (lambda c, g: c["1"].update(cam_K=[0] * 9), "positive focal"),
+        (lambda c, g: c["1"].update(cam_R_w2c=[1] * 9), "not a rotation"),
+        (lambda c, g: c["2"].update(cam_t_w2c=[1, 2]), "must hold 3 numbers"),
+        (lambda c, g: g["0"].__setitem__(0, {}), "needs obj_id"),
+        (lambda c, g: g["0"][0].update(obj_id="x"), "obj_id must be an integer"),
+        (lambda c, g: g.__setitem__("1", {"a": 1}), "must be a list"),
+    ],
+)
+def test_malformed_bop_files_are_named(ten_object_scene, tmp_path, edit, message):
+    bop = _bop_copy(ten_object_scene, tmp_path)
+    cameras = json.loads((bop / layout.SCENE_CAMERA).read_text())
+    gt = json.loads((bop / layout.SCENE_GT).read_text())
+    edit(cameras, gt)
+    (bop / layout.SCENE_CAMERA).write_text(json.dumps(cameras))
+    (bop / layout.SCENE_GT).write_text(json.dumps(gt))
+    with pytest.raises(ClutterShapeError, match=message):
+        load_scene(bop)

@@ -137,3 +137,10 @@ def test_object_ranges_and_presets(text, expected):
 def test_impossible_object_ranges(text, message):
     with pytest.raises(ClutterShapeError, match=message):
         parse_object_range(text, 30)
+
+
+def test_written_files_get_ordinary_permissions(serial_run):
+    mode = (serial_run / layout.DATASET_JSON).stat().st_mode & 0o777
+    umask = os.umask(0)
+    os.umask(umask)
+    assert mode == 0o666 & ~umask

@@ -180,3 +180,28 @@ def test_category_table_is_stable():
     assert CATEGORY_NAMES[:11] == (
         "box", "tall_box", "can", "bottle", "marker", "banana", "pear", "fruit", "mug", "bowl", "cup",
     )  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        ({"scale": "abc"}, "scale must be a number"),
+        ({"T_canon_from_mesh": [[1, 0], [0, 1]]}, "must be 4x4"),
+        ({"T_canon_from_mesh": [[1, 0, 0, 0], [0, 1, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}, "matrix of numbers"),
+        ({"T_canon_from_mesh": np.zeros((4, 4)).tolist()}, "rigid transform"),
+        ({"up": "w"}, "up must be one of"),
+    ],
+)
+def test_bad_numbers_in_a_library_entry(tmp_path, extra, message):
+    trimesh.creation.cylinder(radius=30.0, height=100.0).export(tmp_path / "can.stl")
+    entry = {"name": "c", "category": "can", "mesh": "can.stl", **extra}
+    with pytest.raises(ClutterShapeError, match=message):
+        load_library(_write_library(tmp_path, [entry]))
+
+
+def test_flat_mesh_is_rejected_on_load(tmp_path):
+    flat = trimesh.Trimesh([[0, 0, 0], [0.1, 0, 0], [0, 0.1, 0]], [[0, 1, 2]])
+    flat.export(tmp_path / "flat.stl")
+    library = load_library(_write_library(tmp_path, [{"name": "f", "category": "box", "mesh": "flat.stl"}]))
+    with pytest.raises(ClutterShapeError, match="flat or empty"):
+        library.verify()

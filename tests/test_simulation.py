@@ -155,11 +155,15 @@ def test_gt_info_is_consistent_with_the_masks(scene, ten_object_scene):
             assert item["px_count_all"] >= item["px_count_visib"] - 3
             assert item["px_count_valid"] <= item["px_count_all"]
             if item["px_count_visib"]:
-                x, y, w, h = item["bbox_visib"]
+                x, y, w, h = item["bbox_visib"]  # BOP: w = x_max - x_min
                 ys, xs = np.nonzero(mask)
-                assert (x, y, x + w - 1, y + h - 1) == (xs.min(), ys.min(), xs.max(), ys.max())
+                assert (x, y, x + w, y + h) == (xs.min(), ys.min(), xs.max(), ys.max())
                 bx, by, bw, bh = item["bbox_obj"]
-                assert bx <= x + 1 and by <= y + 1 and bx + bw >= x + w - 1 and by + bh >= y + h - 1
+                assert bx <= x and by <= y and bx + bw >= x + w and by + bh >= y + h
+                if item["visib_fract"] == 1.0:
+                    assert item["bbox_obj"] == item["bbox_visib"]
+            else:
+                assert item["bbox_visib"] == [-1, -1, -1, -1]
     fractions = [i["visib_fract"] for v in info.values() for i in v]
     assert min(fractions) < 0.9  # a dense pile occludes something
 
@@ -209,3 +213,23 @@ def test_deformation_record_round_trips(scene):
     for obj in scene.objects:
         assert isinstance(obj.deformation, Deformation)
         assert all(0.7 <= s <= 1.3 for s in obj.deformation.scale)
+
+
+def test_gt_info_of_a_truncated_silhouette():
+    """Parts outside the image count in px_count_all (BOP's enlarged canvas), not in
+    px_count_valid; boxes follow bop_toolkit's calc_2d_bbox (w = x_max - x_min)."""
+    from clutter_shape.sim.render import Silhouette, gt_info_entry
+
+    silhouette = Silhouette(u0=-5, v0=2, mask=np.ones((4, 10), dtype=bool))  # columns -5..4, rows 2..5
+    visible = np.zeros((8, 8), dtype=bool)
+    visible[3:5, 0:3] = True
+    valid = np.ones((8, 8), dtype=bool)
+    valid[2, :] = False
+    info = gt_info_entry(silhouette, visible, valid)
+    assert info["px_count_all"] == 40
+    assert info["px_count_valid"] == 15  # 5 columns inside the image, rows 3..5
+    assert info["px_count_visib"] == 6 and info["visib_fract"] == 6 / 40
+    assert info["bbox_obj"] == [-5, 2, 9, 3]
+    assert info["bbox_visib"] == [0, 3, 2, 1]
+    hidden = gt_info_entry(Silhouette(0, 0, np.zeros((0, 0), dtype=bool)), np.zeros((8, 8), bool), valid)
+    assert hidden["bbox_obj"] == hidden["bbox_visib"] == [-1, -1, -1, -1] and hidden["visib_fract"] == 0.0

@@ -39,6 +39,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ClutterShapeError as exc:
         print(f"clutter-shape {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # unwritable output, full disk, a file where a folder should be, ...
+        where = f": {exc.filename}" if exc.filename else ""
+        print(f"clutter-shape {args.command}: error: {exc.strerror or exc}{where}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"clutter-shape {args.command}: interrupted; run the same command again to resume", file=sys.stderr)
         return 130

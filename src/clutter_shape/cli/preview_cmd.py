@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import os
-import tempfile
 from pathlib import Path
 
+from clutter_shape.dataset.files import atomic_write
 from clutter_shape.dataset.reader import load_scene
 from clutter_shape.errors import ClutterShapeError
 from clutter_shape.geometry.pointcloud import fuse_scene
@@ -31,13 +30,13 @@ def run(args: argparse.Namespace) -> int:
         raise ClutterShapeError(f"--tile-width must be at least 32, got {args.tile_width}")
     if args.out.suffix.lower() != ".png":
         raise ClutterShapeError(f"--out must name a .png file, got {args.out}")
+    if args.out.is_dir():
+        raise ClutterShapeError(f"--out {args.out} is a folder; name a .png file")
     scene = load_scene(args.scene)
     cloud = fuse_scene(scene)
     image = preview_image(scene, cloud, args.tile_width)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=args.out.parent, suffix=".png")
-    with os.fdopen(fd, "wb") as handle:
+    with atomic_write(args.out) as handle:
         image.save(handle, format="PNG")
-    os.replace(tmp, args.out)
     print(f"{args.out}: {len(scene.views)} views, fused cloud of {len(cloud)} points")
     return 0

@@ -41,11 +41,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     config = SimulationConfig()
     objects = parse_object_range(args.objects, config.workspace.max_objects)
+    # Absolute, so that worker processes find it whatever their working folder.
     library = None if args.library is None else str(Path(args.library).expanduser().resolve())
-    if library is not None and not Path(library).is_file():
-        from clutter_shape.errors import ClutterShapeError
-
-        raise ClutterShapeError(f"library file not found: {args.library}")
     done = generate_split(
         args.out,
         args.split,

@@ -8,15 +8,25 @@ from __future__ import annotations
 
 import io
 import json
-import os
-import tempfile
 import zipfile
 from pathlib import Path
 
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
+from clutter_shape.atomic_io import atomic_write
 from clutter_shape.errors import ClutterShapeError
+
+__all__ = [
+    "atomic_write",
+    "load_image",
+    "load_json",
+    "load_npz",
+    "save_json",
+    "save_json_atomic",
+    "save_npz",
+    "save_png",
+]
 
 _ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
 
@@ -41,11 +51,9 @@ def save_json(path: Path, data: object) -> None:
 
 
 def save_json_atomic(path: Path, data: object) -> None:
-    """Write JSON to a temporary file beside ``path`` and rename it over ``path``."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w", encoding="utf-8") as handle:
-        handle.write(dumps_json(data))
-    os.replace(tmp, path)
+    """Write JSON so that ``path`` is never seen half-written."""
+    with atomic_write(path) as handle:
+        handle.write(dumps_json(data).encode("utf-8"))
 
 
 def load_image(path: Path) -> np.ndarray:
@@ -55,22 +63,21 @@ def load_image(path: Path) -> np.ndarray:
     try:
         with Image.open(path) as image:
             image.load()
-            if image.mode in ("I;16", "I;16B", "I"):
-                return np.asarray(image, dtype=np.uint16) if image.mode != "I" else np.asarray(image).astype(np.uint16)
-            return np.asarray(image)
+            array = np.asarray(image)
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
         raise ClutterShapeError(f"corrupt image {path}: {exc}") from None
+    if image.mode == "I":  # 16-bit PNGs some writers store as 32-bit integers
+        if array.size and (array.min() < 0 or array.max() > np.iinfo(np.uint16).max):
+            raise ClutterShapeError(f"image {path} holds values outside 0..65535")
+        array = array.astype(np.uint16)
+    return array
 
 
 def save_png(path: Path, array: np.ndarray) -> None:
     """Save (h, w, 3) uint8, (h, w) uint8 or (h, w) uint16 as PNG."""
-    if array.dtype == np.uint16:
-        image = Image.fromarray(array)  # mode I;16
-    elif array.dtype == np.uint8:
-        image = Image.fromarray(array)
-    else:
+    if array.dtype not in (np.uint8, np.uint16):
         raise ValueError(f"cannot save {array.dtype} as PNG")
-    image.save(path, format="PNG", compress_level=1)
+    Image.fromarray(array).save(path, format="PNG", compress_level=1)  # uint16 -> mode I;16
 
 
 def save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:

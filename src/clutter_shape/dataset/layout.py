@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 FORMAT = "clutter-shape/1"
@@ -39,6 +40,4 @@ def gt_shape_key(inst_id: int) -> str:
 
 
 def temp_scene_dir(split_dir: Path, index: int) -> Path:
-    import os
-
     return split_dir / f"{TMP_PREFIX}{scene_name(index)}-{os.getpid()}"

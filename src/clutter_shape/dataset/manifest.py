@@ -52,10 +52,3 @@ def register_split(root: Path, manifest: dict, split: str, settings: dict) -> di
     manifest = {**manifest, "splits": {**manifest["splits"], split: settings}}
     save_json_atomic(path, manifest)
     return manifest
-
-
-def load_manifest(root: Path) -> dict:
-    data = load_json(root / layout.DATASET_JSON)
-    if not isinstance(data, dict) or data.get("format") != layout.FORMAT:
-        raise ClutterShapeError(f"{root / layout.DATASET_JSON} is not a {layout.FORMAT} dataset")
-    return data

@@ -19,7 +19,6 @@ from clutter_shape.dataset import layout
 from clutter_shape.dataset.files import load_image, load_json, load_npz
 from clutter_shape.errors import ClutterShapeError
 from clutter_shape.geometry.camera import Camera
-from clutter_shape.geometry.transforms import make_transform
 from clutter_shape.objects.deformation import Deformation
 
 _RGB_EXTENSIONS = ("png", "jpg", "jpeg", "tif")
@@ -47,7 +46,11 @@ class ViewData:
     camera: Camera
     depth_scale: float
     gt_obj_ids: list[int] = field(default_factory=list)
-    """obj_id of each scene_gt entry (instance order), empty without scene_gt.json."""
+    """obj_id of each scene_gt entry of this view, empty without scene_gt.json."""
+    gt_instances: list[int] = field(default_factory=list)
+    """Scene-wide instance index of each scene_gt entry. In our layout it is the entry's
+    position (every view lists every instance in one order); for plain BOP scenes the
+    entries are matched across views by obj_id and world position."""
 
     @cached_property
     def rgb(self) -> np.ndarray:
@@ -86,12 +89,18 @@ class ViewData:
         self._check_shape(mask.shape, path)
         return mask > 127
 
+    @property
+    def has_masks(self) -> bool:
+        return bool(self.gt_instances) and (self.scene_dir / layout.MASK_VISIB_DIR).is_dir()
+
     @cached_property
     def labels(self) -> np.ndarray:
-        """(h, w) int32 instance index of each pixel from the visible masks, -1 for none."""
+        """(h, w) int32 scene-wide instance index of each pixel from the visible masks;
+        -1 for none, everywhere when the scene has no masks."""
         labels = np.full((self.camera.height, self.camera.width), -1, dtype=np.int32)
-        for index in range(len(self.gt_obj_ids)):
-            labels[self.mask_visib(index)] = index
+        if self.has_masks:
+            for index, instance in enumerate(self.gt_instances):
+                labels[self.mask_visib(index)] = instance
         return labels
 
     def _check_shape(self, shape: tuple[int, ...], path: Path) -> None:
@@ -141,16 +150,70 @@ def _camera_from_bop(entry: dict, where: str, fallback_size: tuple[int, int] | N
     if "cam_R_w2c" not in entry or "cam_t_w2c" not in entry:
         raise ClutterShapeError(f"{where}: no cam_R_w2c / cam_t_w2c (a multi-view scene needs camera poses)")
     K = _matrix(entry, "cam_K", (3, 3), where)
+    if not (K[0, 0] > 0 and K[1, 1] > 0):
+        raise ClutterShapeError(f"{where}: cam_K needs positive focal lengths")
     rotation = _matrix(entry, "cam_R_w2c", (3, 3), where)
+    if not np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-5):
+        raise ClutterShapeError(f"{where}: cam_R_w2c is not a rotation")
     translation = _matrix(entry, "cam_t_w2c", (3,), where) / 1000.0
-    if "width" in entry and "height" in entry:
-        width, height = int(entry["width"]), int(entry["height"])
-    elif fallback_size is not None:
-        width, height = fallback_size
-    else:
-        raise ClutterShapeError(f"{where}: no width / height")
-    depth_scale = float(entry.get("depth_scale", 1.0))
+    try:
+        if "width" in entry and "height" in entry:
+            width, height = int(entry["width"]), int(entry["height"])
+        elif fallback_size is not None:
+            width, height = fallback_size
+        else:
+            raise ClutterShapeError(f"{where}: no width / height")
+        depth_scale = float(entry.get("depth_scale", 1.0))
+    except (TypeError, ValueError):
+        raise ClutterShapeError(f"{where}: width, height and depth_scale must be numbers") from None
+    if width < 1 or height < 1 or not depth_scale > 0:
+        raise ClutterShapeError(f"{where}: width, height and depth_scale must be positive")
     return Camera(K, rotation, translation, width, height), depth_scale
+
+
+def _gt_entries(entries: object, camera: Camera, where: str) -> list[tuple[int, np.ndarray]]:
+    """(obj_id, world position in metres) of each scene_gt entry of one view."""
+    if not isinstance(entries, list):
+        raise ClutterShapeError(f"{where}: must be a list of objects")
+    out = []
+    for index, entry in enumerate(entries):
+        if not isinstance(entry, dict) or "obj_id" not in entry:
+            raise ClutterShapeError(f"{where}[{index}]: needs obj_id, cam_R_m2c and cam_t_m2c")
+        try:
+            obj_id = int(entry["obj_id"])
+        except (TypeError, ValueError):
+            raise ClutterShapeError(f"{where}[{index}]: obj_id must be an integer") from None
+        t_m2c = _matrix(entry, "cam_t_m2c", (3,), f"{where}[{index}]") / 1000.0
+        out.append((obj_id, camera.R_w2c.T @ (t_m2c - camera.t_w2c)))
+    return out
+
+
+def match_instances(views: list[list[tuple[int, np.ndarray]]], tolerance: float = 0.01) -> list[list[int]]:
+    """Scene-wide instance indices for the scene_gt entries of several views.
+
+    Entries of different views are one instance when they share obj_id and their world
+    positions lie within ``tolerance`` metres (the nearest such instance wins); within one
+    view every entry is its own instance. Indices follow the order of first appearance.
+    """
+    instances: list[tuple[int, np.ndarray]] = []
+    result = []
+    for entries in views:
+        taken: set[int] = set()
+        indices = []
+        for obj_id, position in entries:
+            candidates = [
+                (float(np.linalg.norm(other - position)), i)
+                for i, (other_id, other) in enumerate(instances)
+                if i not in taken and other_id == obj_id
+            ]
+            distance, match = min(candidates, default=(np.inf, -1))
+            if distance > tolerance:
+                match = len(instances)
+                instances.append((obj_id, position))
+            taken.add(match)
+            indices.append(match)
+        result.append(indices)
+    return result
 
 
 def _image_size(scene: Path, view_id: int) -> tuple[int, int] | None:
@@ -172,16 +235,21 @@ def load_scene(path: str | Path) -> SceneData:
     gt = load_json(path / layout.SCENE_GT) if (path / layout.SCENE_GT).is_file() else {}
     if not isinstance(gt, dict):
         raise ClutterShapeError(f"{path / layout.SCENE_GT}: must be a mapping of view ids")
-    views = []
-    for key in sorted(cameras, key=lambda k: int(k) if str(k).isdigit() else -1):
-        if not str(key).isdigit():
-            raise ClutterShapeError(f"{path / layout.SCENE_CAMERA}: view id {key!r} is not an integer")
-        view_id = int(key)
+    bad = [k for k in cameras if not str(k).isdigit()]
+    if bad:
+        raise ClutterShapeError(f"{path / layout.SCENE_CAMERA}: view id {bad[0]!r} is not an integer")
+    keys = sorted(cameras, key=int)
+    parsed = []
+    for key in keys:
         where = f"{path / layout.SCENE_CAMERA} view {key}"
-        camera, depth_scale = _camera_from_bop(cameras[key], where, _image_size(path, view_id))
-        entries = gt.get(key, [])
-        obj_ids = [int(e["obj_id"]) for e in entries] if isinstance(entries, list) else []
-        views.append(ViewData(path, view_id, camera, depth_scale, obj_ids))
+        camera, depth_scale = _camera_from_bop(cameras[key], where, _image_size(path, int(key)))
+        entries = _gt_entries(gt.get(key, []), camera, f"{path / layout.SCENE_GT} view {key}")
+        parsed.append((int(key), camera, depth_scale, entries))
+    instances = match_instances([entries for *_, entries in parsed])
+    views = [
+        ViewData(path, view_id, camera, depth_scale, [obj_id for obj_id, _ in entries], indices)
+        for (view_id, camera, depth_scale, entries), indices in zip(parsed, instances, strict=True)
+    ]
     objects, seed = None, None
     objects_path = path / layout.SCENE_OBJECTS
     if objects_path.is_file():
@@ -211,8 +279,3 @@ def scene_dirs(split: str | Path) -> list[Path]:
     if not split.is_dir():
         raise ClutterShapeError(f"split folder not found: {split}")
     return sorted(p for p in split.iterdir() if p.is_dir() and not p.name.startswith(layout.TMP_PREFIX))
-
-
-def object_pose_in_camera(view: ViewData, obj: ObjectGT) -> np.ndarray:
-    """T_cam_obj (4, 4) of an instance in a view."""
-    return make_transform(view.camera.R_w2c, view.camera.t_w2c) @ obj.T_world_obj

@@ -102,7 +102,12 @@ def write_scene(split_dir: Path, index: int, record: SceneRecord, depth_scale: f
             save_png(layout.depth_path(tmp, k), encode_depth(view.depth, depth_scale))
             for i, mask in enumerate(view.masks_visib):
                 save_png(layout.mask_visib_path(tmp, k, i), mask.astype(np.uint8) * 255)
-        tmp.rename(final)
+        try:
+            tmp.rename(final)
+        except OSError:
+            if not final.is_dir():
+                raise
+            shutil.rmtree(tmp)  # another run completed this scene first: same seed, same files
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

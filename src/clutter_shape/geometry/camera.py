@@ -11,8 +11,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from clutter_shape.geometry.transforms import make_transform
-
 
 @dataclass(frozen=True, eq=False)
 class Camera:
@@ -26,11 +24,6 @@ class Camera:
     """(3,) float64 translation world -> camera, metres."""
     width: int
     height: int
-
-    @property
-    def T_c2w(self) -> np.ndarray:
-        """(4, 4) camera-to-world transform."""
-        return make_transform(self.R_w2c.T, -self.R_w2c.T @ self.t_w2c)
 
     @property
     def position(self) -> np.ndarray:

@@ -10,18 +10,35 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from clutter_shape.dataset.reader import SceneData, ViewData
+from clutter_shape.sim.config import WorkspaceConfig
 
 
 @dataclass(frozen=True)
 class FusionConfig:
     """Defaults of the fused cloud; metres, world frame (z up, table top z = 0)."""
 
-    crop_min: tuple[float, float, float] = (-0.3, -0.3, 0.003)
-    """Lower corner of the kept box. z = 3 mm removes the table (spec section 4); x and y
-    reach 0.1 m past the 0.4 m walls, where objects may rest after the walls go."""
-    crop_max: tuple[float, float, float] = (0.3, 0.3, 0.5)
+    workspace: WorkspaceConfig = field(default_factory=WorkspaceConfig)
+    """The workspace the cloud is cropped to (the simulator's, by default)."""
+    margin: float = 0.1
+    """How far past the workspace walls the crop reaches: an object whose centre stays in
+    the workspace may overhang it once the walls are gone, and keeps all of its points."""
+    table_clearance: float = 0.003
+    """Points below this height are the table (spec section 4: z < 3 mm) and are removed."""
+    max_height: float = 0.5
     voxel_size: float = 0.004
     """Edge of the downsampling voxel (spec default 4 mm); 0 keeps every point."""
+
+    @property
+    def crop_min(self) -> np.ndarray:
+        """(3,) lower corner of the kept box."""
+        half = np.asarray(self.workspace.size) / 2 + self.margin
+        return np.array([-half[0], -half[1], self.table_clearance])
+
+    @property
+    def crop_max(self) -> np.ndarray:
+        """(3,) upper corner of the kept box."""
+        half = np.asarray(self.workspace.size) / 2 + self.margin
+        return np.array([half[0], half[1], self.max_height])
 
 
 @dataclass(frozen=True, eq=False)
@@ -36,7 +53,7 @@ class FusedCloud:
     """(n,) int32 ground-truth instance index (scene_gt order): the majority label of the
     pixels in the voxel, taken from the visible masks of the views that saw them; -1
     where no mask covers the majority, or when the scene has no masks."""
-    counts: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int32))
+    counts: np.ndarray
     """(n,) int32 number of pixels merged into each point."""
 
     def __len__(self) -> int:
@@ -47,7 +64,7 @@ def backproject_view(view: ViewData, with_labels: bool) -> tuple[np.ndarray, np.
     """World points (n, 3) float64, colours (n, 3) uint8 and labels (n,) int32 of one view's valid pixels."""
     points, pixels = view.camera.backproject(view.depth)
     colors = view.rgb.reshape(-1, 3)[pixels]
-    if with_labels and view.gt_obj_ids:
+    if with_labels:
         labels = view.labels.reshape(-1)[pixels]
     else:
         labels = np.full(len(pixels), -1, dtype=np.int32)
@@ -93,7 +110,7 @@ def fuse_scene(scene: SceneData, config: FusionConfig | None = None, with_labels
     points = np.concatenate([p[0] for p in parts])
     colors = np.concatenate([p[1] for p in parts])
     labels = np.concatenate([p[2] for p in parts])
-    keep = crop(points, np.asarray(config.crop_min), np.asarray(config.crop_max))
+    keep = crop(points, config.crop_min, config.crop_max)
     points, colors, labels = points[keep], colors[keep], labels[keep]
     if config.voxel_size > 0:
         points, colors, labels, counts = voxel_downsample(points, colors, labels, config.voxel_size)

@@ -43,6 +43,9 @@ def project_to_view(
         The view's measured depth, metres, 0 = no measurement (such pixels see nothing).
     """
     config = config or ProjectionConfig()
+    depth = np.asarray(depth, dtype=np.float64)
+    if depth.shape != (camera.height, camera.width):
+        raise ValueError(f"depth must be ({camera.height}, {camera.width}), got {depth.shape}")
     points_world = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
     uv, z = camera.project(points_world)
     with np.errstate(invalid="ignore"):
@@ -52,7 +55,7 @@ def project_to_view(
     flat = np.full(len(points_world), -1, dtype=np.int64)
     flat[inside] = v[inside].astype(np.int64) * camera.width + u[inside].astype(np.int64)
     measured = np.zeros(len(points_world))
-    measured[inside] = np.asarray(depth, dtype=np.float64).reshape(-1)[flat[inside]]
+    measured[inside] = depth.reshape(-1)[flat[inside]]
     visible = inside & (measured > 0) & (np.abs(z - measured) <= config.depth_tolerance)
     flat[~visible] = -1
     return Visibility(visible=visible, pixels=flat)

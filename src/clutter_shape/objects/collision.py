@@ -12,14 +12,16 @@ the same box-cage deformation to the pieces' vertices.
 from __future__ import annotations
 
 import hashlib
-import os
 import tempfile
+import zipfile
 from dataclasses import asdict, dataclass
+from importlib.metadata import version
 from pathlib import Path
 
 import numpy as np
 import trimesh
 
+from clutter_shape.atomic_io import atomic_write
 from clutter_shape.cache import cache_dir
 from clutter_shape.native_output import silence_native_output
 
@@ -37,8 +39,10 @@ class DecompositionConfig:
 
 
 def mesh_key(vertices: np.ndarray, faces: np.ndarray, config: DecompositionConfig) -> str:
-    """A content hash of a mesh and the decomposition settings."""
+    """A content hash of a mesh, the decomposition settings and the PyBullet release that
+    runs V-HACD (a new release may decompose differently)."""
     digest = hashlib.sha256()
+    digest.update(f"pybullet-{version('pybullet')}".encode())
     digest.update(np.ascontiguousarray(vertices, dtype="<f8").tobytes())
     digest.update(np.ascontiguousarray(faces, dtype="<i8").tobytes())
     digest.update(repr(sorted(asdict(config).items())).encode())
@@ -93,13 +97,11 @@ def convex_decomposition(
         try:
             with np.load(path) as data:
                 return [data[k] for k in sorted(data.files)]
-        except (OSError, ValueError, KeyError):
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
             path.unlink(missing_ok=True)  # a corrupt entry is rebuilt
     pieces = _run_vhacd(vertices, faces, config)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz")
-    with os.fdopen(fd, "wb") as handle:
+    with atomic_write(path) as handle:
         np.savez(handle, **{f"piece_{i:03d}": p for i, p in enumerate(pieces)})
-    os.replace(tmp, path)
     return pieces
 
 

@@ -23,6 +23,8 @@ class InstanceGeometry:
     """(m, 3) int64 triangles (the model's)."""
     pieces: list[np.ndarray]
     """Convex collision pieces, each (k, 3) float64, deformed like the mesh."""
+    index_list: list[int] | None = None
+    """``faces`` as a flat list, shared by all instances of a model."""
     uv: np.ndarray | None = None
     texture: Image.Image | None = None
 
@@ -42,10 +44,15 @@ class InstanceGeometry:
     @cached_property
     def bullet_arrays(self) -> dict[str, list]:
         """Vertices, indices, normals (and uvs) as the lists PyBullet's createVisualShape
-        takes; built once, since both the scene and the silhouette clients use them."""
+        takes, built once for both the scene and the silhouette clients.
+
+        PyBullet 3.2 keeps a reference to every sequence passed to createVisualShape, so
+        these lists are never freed (about 2.5 MB per instance). Sharing them between
+        clients and the index list between instances keeps that small; long runs go
+        through worker processes that are replaced regularly (``sim.generate``)."""
         arrays = {
             "vertices": self.vertices.tolist(),
-            "indices": self.faces.reshape(-1).tolist(),
+            "indices": self.index_list if self.index_list is not None else self.faces.reshape(-1).tolist(),
             "normals": self.vertex_normals.tolist(),
         }
         if self.uv is not None:
@@ -64,4 +71,11 @@ def instance_geometry(library: ObjectLibrary, model: ObjectModel, deformation: D
     vertices, offset = deform_vertices(base.vertices, deformation)
     z_bounds = (float(base.vertices[:, 2].min()), float(base.vertices[:, 2].max()))
     pieces = [deform_points(p, deformation, z_bounds) - offset for p in library.collision_pieces(model)]
-    return InstanceGeometry(vertices=vertices, faces=base.faces, pieces=pieces, uv=base.uv, texture=base.texture)
+    return InstanceGeometry(
+        vertices=vertices,
+        faces=base.faces,
+        pieces=pieces,
+        index_list=base.index_list,
+        uv=base.uv,
+        texture=base.texture,
+    )

@@ -56,6 +56,12 @@ class ModelMesh:
     def trimesh(self) -> trimesh.Trimesh:
         return trimesh.Trimesh(self.vertices, self.faces, process=False)
 
+    @cached_property
+    def index_list(self) -> list[int]:
+        """The triangles as the flat list PyBullet takes, built once per model: PyBullet
+        never releases the lists it is given (see ``InstanceGeometry.bullet_arrays``)."""
+        return self.faces.reshape(-1).tolist()
+
     @property
     def extent(self) -> np.ndarray:
         """(3,) float64 canonical bounding-box size, metres."""
@@ -83,7 +89,13 @@ class ObjectModel:
     """Which mesh axis points up (``z``, ``-y``, ...) when no transform is given."""
 
     def to_json(self) -> dict:
-        return {"obj_id": self.obj_id, "name": self.name, "category": self.category, "split": self.split}
+        return {
+            "obj_id": self.obj_id,
+            "name": self.name,
+            "category": self.category,
+            "split": self.split,
+            "sha256": self.sha256,
+        }
 
 
 def _resolve_mesh_path(mesh_ref: str) -> Path:
@@ -207,6 +219,9 @@ def _canonical_mesh(model: ObjectModel) -> ModelMesh:
         category = get_category(model.category)
         transform = canonical_transform(moved, category.up, category.x_axis) @ pre
     vertices = vertices @ transform[:3, :3].T + transform[:3, 3]
+    extent = vertices.max(axis=0) - vertices.min(axis=0)
+    if not np.all(extent > 1e-4):
+        raise ClutterShapeError(f"model {model.name!r}: mesh is flat or empty (extent {np.round(extent, 5)} m)")
     return ModelMesh(vertices=vertices, faces=np.asarray(raw.faces, dtype=np.int64), uv=uv, texture=texture)
 
 
@@ -238,7 +253,12 @@ def _parse_model(entry: object, index: int, base: Path, where: str) -> ObjectMod
     up = entry.get("up")
     if up is not None and str(up) not in _UP_AXES:
         raise ClutterShapeError(f"{where}: model {name!r}: up must be one of {', '.join(_UP_AXES)}, got {up!r}")
-    scale = float(entry.get("scale", 1.0))
+    try:
+        scale = float(entry.get("scale", 1.0))
+    except (TypeError, ValueError):
+        raise ClutterShapeError(
+            f"{where}: model {name!r}: scale must be a number, got {entry.get('scale')!r}"
+        ) from None
     if not scale > 0:
         raise ClutterShapeError(f"{where}: model {name!r}: scale must be positive, got {scale}")
     mesh_ref = str(entry["mesh"])
@@ -249,9 +269,7 @@ def _parse_model(entry: object, index: int, base: Path, where: str) -> ObjectMod
             raise ClutterShapeError(f"{where}: model {name!r}: mesh file not found: {mesh_ref}")
     transform = entry.get("T_canon_from_mesh")
     if transform is not None:
-        transform = np.asarray(transform, dtype=np.float64)
-        if transform.shape != (4, 4):
-            raise ClutterShapeError(f"{where}: model {name!r}: T_canon_from_mesh must be 4x4")
+        transform = _rigid_transform(transform, f"{where}: model {name!r}: T_canon_from_mesh")
     return ObjectModel(
         obj_id=index + 1,
         name=name,
@@ -260,9 +278,27 @@ def _parse_model(entry: object, index: int, base: Path, where: str) -> ObjectMod
         mesh_ref=mesh_ref,
         scale=scale,
         transform=transform,
-        sha256=entry.get("sha256"),
+        sha256=entry.get("sha256") or (None if mesh_ref.startswith(_YCB_PREFIX) else file_sha256(Path(mesh_ref))),
         up=None if up is None else str(up),
     )
+
+
+def _rigid_transform(value: object, where: str) -> np.ndarray:
+    """A (4, 4) rigid transform from a nested list, or ClutterShapeError saying why not."""
+    try:
+        transform = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ClutterShapeError(f"{where} must be a 4x4 matrix of numbers") from None
+    if transform.shape != (4, 4):
+        raise ClutterShapeError(f"{where} must be 4x4, got shape {transform.shape}")
+    rotation = transform[:3, :3]
+    if (
+        not np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-6)
+        or np.linalg.det(rotation) < 0
+        or not np.allclose(transform[3], [0, 0, 0, 1])
+    ):
+        raise ClutterShapeError(f"{where} must be a rigid transform (rotation and translation)")
+    return transform
 
 
 def load_library(path: str | Path | None = None) -> ObjectLibrary:

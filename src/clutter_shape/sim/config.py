@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 
-from clutter_shape.objects.deformation import DeformationConfig, DeformationRange
+from clutter_shape.objects.deformation import DeformationConfig
 from clutter_shape.sim.rig import RigConfig
 
 
@@ -71,22 +71,7 @@ class SimulationConfig:
     """Untextured instances get an RGB colour drawn uniformly per channel from here."""
 
     def to_json(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_json(cls, data: dict) -> SimulationConfig:
-        def tuples(d: dict) -> dict:
-            return {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
-
-        deformation = data["deformation"]
-        return cls(
-            rig=RigConfig.from_json(data["rig"]),
-            workspace=WorkspaceConfig(**tuples(data["workspace"])),
-            physics=PhysicsConfig(**tuples(data["physics"])),
-            deformation=DeformationConfig(
-                train=DeformationRange(**tuples(deformation["train"])),
-                outer=DeformationRange(**tuples(deformation["outer"])),
-            ),
-            gt_shape_points=int(data["gt_shape_points"]),
-            colour_range=tuple(data["colour_range"]),  # type: ignore[arg-type]
-        )
+        """Every setting except the rig, which dataset.json stores on its own (``rig``)."""
+        data = asdict(self)
+        del data["rig"]
+        return data

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing as mp
 import os
 import re
 import shutil
+import signal
+import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
+from multiprocessing import util as mp_util
 from pathlib import Path
 
 import numpy as np
@@ -36,13 +40,18 @@ def parse_object_range(text: str, max_objects: int) -> tuple[int, int]:
             raise ClutterShapeError(f"--objects {text!r}: expected N, A-B or one of {', '.join(PRESETS)}")
         low = int(match.group(1))
         high = int(match.group(2)) if match.group(2) is not None else low
-    if low < 1:
-        raise ClutterShapeError(f"--objects {text}: a scene needs at least 1 object")
-    if low > high:
-        raise ClutterShapeError(f"--objects {text}: A ({low}) must not exceed B ({high})")
-    if high > max_objects:
-        raise ClutterShapeError(f"--objects {text}: at most {max_objects} objects fit the workspace")
+    check_object_range(low, high, max_objects, f"--objects {text}")
     return low, high
+
+
+def check_object_range(low: int, high: int, max_objects: int, what: str) -> None:
+    """Raise ClutterShapeError unless 1 <= low <= high <= max_objects."""
+    if low < 1:
+        raise ClutterShapeError(f"{what}: a scene needs at least 1 object")
+    if low > high:
+        raise ClutterShapeError(f"{what}: A ({low}) must not exceed B ({high})")
+    if high > max_objects:
+        raise ClutterShapeError(f"{what}: at most {max_objects} objects fit the workspace")
 
 
 def default_instances(split: str) -> InstanceSet:
@@ -62,12 +71,31 @@ class GenerationJob:
     config: SimulationConfig
 
 
+SCENES_PER_PROCESS = 20
+"""Scenes a worker process makes before it is replaced (bounds its memory near 1 GB)."""
+
 _WORKER: tuple[GenerationJob, Simulator] | None = None
+
+
+def _die_with_parent() -> None:
+    """Ask Linux to kill this worker when its parent dies (a killed ``simulate`` must not
+    leave workers writing scenes behind it). Elsewhere the workers end with the pool."""
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
 
 
 def _init_worker(job: GenerationJob) -> None:
     global _WORKER
-    _WORKER = (job, Simulator(load_library(job.library_path), job.instances, job.config))
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    _die_with_parent()
+    simulator = Simulator(load_library(job.library_path), job.instances, job.config)
+    _WORKER = (job, simulator)
+    # Pool workers leave through os._exit: close the simulator (its temporary textures)
+    # in multiprocessing's own exit hook.
+    mp_util.Finalize(simulator, simulator.close, exitpriority=10)
 
 
 def _make_scene(index: int) -> int:
@@ -100,20 +128,22 @@ def _alive(pid: int) -> bool:
 
 
 def _run(job: GenerationJob, todo: list[int], workers: int) -> Iterator[int]:
-    if workers == 1 or len(todo) == 1:
-        _init_worker(job)
-        try:
-            for index in todo:
-                yield _make_scene(index)
-        finally:
-            global _WORKER
-            if _WORKER is not None:
-                _WORKER[1].close()
-                _WORKER = None
+    """Make the scenes in worker processes, which are replaced every ``SCENES_PER_PROCESS``
+    scenes: PyBullet never frees the vertex lists of visual shapes (about 40 MB a
+    scene), so a long-lived process would grow without bound."""
+    if not todo:
         return
     context = mp.get_context("spawn")  # no PyBullet state is inherited across a fork
-    with context.Pool(min(workers, len(todo)), initializer=_init_worker, initargs=(job,)) as pool:
+    processes = min(workers, len(todo))
+    pool = context.Pool(processes, _init_worker, (job,), maxtasksperchild=SCENES_PER_PROCESS)
+    try:
         yield from pool.imap_unordered(_make_scene, todo)
+        pool.close()  # workers exit normally and run their exit hooks
+    except BaseException:
+        pool.terminate()
+        raise
+    finally:
+        pool.join()
 
 
 def generate_split(
@@ -138,13 +168,15 @@ def generate_split(
         raise ClutterShapeError(f"--scenes must be at least 1, got {scenes}")
     if workers < 1:
         raise ClutterShapeError(f"--workers must be at least 1, got {workers}")
+    cpus = os.cpu_count() or 1
+    if workers > cpus:
+        raise ClutterShapeError(f"--workers {workers}: this machine has {cpus} CPUs (each worker needs one)")
     if not re.fullmatch(r"[A-Za-z0-9_][A-Za-z0-9_.-]*", split):
         raise ClutterShapeError(f"--split {split!r}: use letters, digits, '_', '-' and '.'")
     if seed < 0:
         raise ClutterShapeError(f"--seed must be non-negative, got {seed}")
     low, high = objects
-    if low < 1 or low > high or high > config.workspace.max_objects:
-        raise ClutterShapeError(f"objects {low}-{high}: need 1 <= A <= B <= {config.workspace.max_objects}")
+    check_object_range(low, high, config.workspace.max_objects, f"--objects {low}-{high}")
     if out.exists() and not out.is_dir():
         raise ClutterShapeError(f"{out} exists and is not a folder")
     instances = instances or default_instances(split)

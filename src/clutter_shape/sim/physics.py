@@ -68,12 +68,6 @@ class World:
             pb.disconnect(physicsClientId=self.client)
             self.client = -1
 
-    def __enter__(self) -> World:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
     def reset(self) -> None:
         """Empty the world and put the table back."""
         cid, cfg = self.client, self.physics
@@ -172,13 +166,6 @@ class World:
         position, quaternion = pb.getBasePositionAndOrientation(body.uid, physicsClientId=self.client)
         rotation = quaternion_to_matrix(np.asarray(quaternion))
         return make_transform(rotation, np.asarray(position) - rotation @ body.com)
-
-    def raw_pose(self, body: Body) -> tuple[tuple, tuple]:
-        """PyBullet's own (position, quaternion) of the body, for :meth:`set_raw_pose`."""
-        return pb.getBasePositionAndOrientation(body.uid, physicsClientId=self.client)
-
-    def set_raw_pose(self, uid: int, pose: tuple[tuple, tuple]) -> None:
-        pb.resetBasePositionAndOrientation(uid, pose[0], pose[1], physicsClientId=self.client)
 
     def pile_top(self, bodies: list[Body]) -> float:
         """Highest point of any body (0 when there are none)."""

@@ -100,41 +100,81 @@ def render(
     rgba = np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)
     depth = buffer_to_depth(np.asarray(depth_buffer).reshape(height, width), near, far)
     body = np.asarray(segmentation, dtype=np.int64).reshape(height, width)
-    body = np.where(body < 0, -1, body & ((1 << 24) - 1))  # drop the link index bits
     return RenderedView(rgb=np.ascontiguousarray(rgba[..., :3]), depth=depth, body=body)
 
 
+CANVAS_MARGIN = 1.0
+"""Silhouettes are rendered on the image grown by this many image sizes on every side
+(BOP's 3x canvas), so that the parts of a truncated object outside the image count."""
+
+
 def projected_box(camera: Camera, points_world: np.ndarray, near: float) -> tuple[int, int, int, int] | None:
-    """Integer pixel box (u0, v0, u1, v1), exclusive end, around projected points, clipped
-    to the image with a 2-pixel pad; None if nothing lands in the image. Points closer
-    than ``near`` make the box the whole image (their projection is unbounded)."""
+    """Integer pixel box (u0, v0, u1, v1), end exclusive, around projected points with a
+    2-pixel pad, clipped to the enlarged canvas; None if nothing lands on it. Points
+    closer than ``near`` make the box the whole canvas (their projection is unbounded)."""
+    margin_u, margin_v = int(CANVAS_MARGIN * camera.width), int(CANVAS_MARGIN * camera.height)
+    lo_u, lo_v, hi_u, hi_v = -margin_u, -margin_v, camera.width + margin_u, camera.height + margin_v
     uv, z = camera.project(points_world)
     if np.any(z <= near):
-        return 0, 0, camera.width, camera.height
+        return lo_u, lo_v, hi_u, hi_v
     pad = 2
-    u0 = max(int(np.floor(uv[:, 0].min())) - pad, 0)
-    v0 = max(int(np.floor(uv[:, 1].min())) - pad, 0)
-    u1 = min(int(np.ceil(uv[:, 0].max())) + pad + 1, camera.width)
-    v1 = min(int(np.ceil(uv[:, 1].max())) + pad + 1, camera.height)
+    u0 = max(int(np.floor(uv[:, 0].min())) - pad, lo_u)
+    v0 = max(int(np.floor(uv[:, 1].min())) - pad, lo_v)
+    u1 = min(int(np.ceil(uv[:, 0].max())) + pad + 1, hi_u)
+    v1 = min(int(np.ceil(uv[:, 1].max())) + pad + 1, hi_v)
     if u0 >= u1 or v0 >= v1:
         return None
     return u0, v0, u1, v1
 
 
-def bbox_of_points(camera: Camera, points_world: np.ndarray) -> list[int]:
-    """BOP ``bbox_obj`` [x, y, w, h] of the projected points (not clipped to the image)."""
-    uv, z = camera.project(points_world)
-    uv = uv[z > 0]
-    if len(uv) == 0:
-        return [-1, -1, -1, -1]
-    x0, y0 = np.floor(uv.min(axis=0)).astype(int)
-    x1, y1 = np.floor(uv.max(axis=0)).astype(int)
-    return [int(x0), int(y0), int(x1 - x0 + 1), int(y1 - y0 + 1)]
+@dataclass(frozen=True, eq=False)
+class Silhouette:
+    """An instance rendered alone: ``mask`` covers pixels (u0.., v0..) of the canvas,
+    whose coordinates may lie outside the image."""
+
+    u0: int
+    v0: int
+    mask: np.ndarray
+    """(h, w) bool."""
+
+    def inside(self, width: int, height: int) -> np.ndarray:
+        """The silhouette as an image-sized (height, width) bool mask (truncated parts dropped)."""
+        out = np.zeros((height, width), dtype=bool)
+        h, w = self.mask.shape
+        u0, v0 = max(self.u0, 0), max(self.v0, 0)
+        u1, v1 = min(self.u0 + w, width), min(self.v0 + h, height)
+        if u0 < u1 and v0 < v1:
+            out[v0:v1, u0:u1] = self.mask[v0 - self.v0 : v1 - self.v0, u0 - self.u0 : u1 - self.u0]
+        return out
 
 
-def bbox_of_mask(mask: np.ndarray) -> list[int]:
-    """BOP [x, y, w, h] of a boolean mask, [-1, -1, -1, -1] when empty."""
+def bbox_of_mask(mask: np.ndarray, u0: int = 0, v0: int = 0) -> list[int]:
+    """BOP box [x, y, w, h] of a bool mask whose pixel (0, 0) is (u0, v0); w = x_max - x_min
+    as in bop_toolkit's ``calc_2d_bbox``; [-1, -1, -1, -1] for an empty mask."""
     ys, xs = np.nonzero(mask)
     if len(xs) == 0:
         return [-1, -1, -1, -1]
-    return [int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1)]
+    x0, y0 = int(xs.min()), int(ys.min())
+    return [x0 + u0, y0 + v0, int(xs.max()) - x0, int(ys.max()) - y0]
+
+
+def gt_info_entry(silhouette: Silhouette, visible: np.ndarray, valid_depth: np.ndarray) -> dict:
+    """BOP scene_gt_info fields of one instance in one view.
+
+    Parameters
+    ----------
+    silhouette : the instance rendered alone (on the enlarged canvas).
+    visible : (h, w) bool its visible mask in the scene image.
+    valid_depth : (h, w) bool pixels with a depth measurement.
+    """
+    height, width = visible.shape
+    count_all = int(silhouette.mask.sum())
+    count_visib = int(visible.sum())
+    return {
+        "bbox_obj": bbox_of_mask(silhouette.mask, silhouette.u0, silhouette.v0),
+        "bbox_visib": bbox_of_mask(visible),
+        "px_count_all": count_all,
+        "px_count_valid": int((silhouette.inside(width, height) & valid_depth).sum()),
+        "px_count_visib": count_visib,
+        "visib_fract": min(count_visib / count_all, 1.0) if count_all else 0.0,
+    }

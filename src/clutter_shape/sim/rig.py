@@ -51,12 +51,6 @@ class RigConfig:
         data["target"] = list(self.target)
         return data
 
-    @classmethod
-    def from_json(cls, data: dict) -> RigConfig:
-        fields = dict(data)
-        fields["target"] = tuple(fields["target"])
-        return cls(**fields)
-
 
 def build_cameras(config: RigConfig) -> list[Camera]:
     """The rig's cameras, view 0 overhead and views 1..side_count around the workspace."""

@@ -16,7 +16,7 @@ from clutter_shape.objects.instance import InstanceGeometry, instance_geometry
 from clutter_shape.objects.library import InstanceSet, ObjectLibrary
 from clutter_shape.sim.config import SimulationConfig
 from clutter_shape.sim.physics import Body, World, create_visual_shape
-from clutter_shape.sim.render import Light, bbox_of_mask, bbox_of_points, projected_box, render
+from clutter_shape.sim.render import Light, Silhouette, gt_info_entry, projected_box, render
 from clutter_shape.sim.rig import build_cameras
 from clutter_shape.sim.sampling import InstanceSpec, random_light, random_quaternion, sample_instances
 
@@ -41,7 +41,7 @@ class Simulator:
         self.cameras: list[Camera] = build_cameras(self.config.rig)
         self.world = World(self.config.physics, self.config.workspace)
         self.mask_client = pb.connect(pb.DIRECT)
-        self._tmp = tempfile.TemporaryDirectory(prefix="clutter-shape-textures-")
+        self._tmp: tempfile.TemporaryDirectory | None = None  # made for the first texture
         self._texture_files: dict[int, str] = {}
 
     def close(self) -> None:
@@ -49,7 +49,9 @@ class Simulator:
         if self.mask_client >= 0:
             pb.disconnect(physicsClientId=self.mask_client)
             self.mask_client = -1
-        self._tmp.cleanup()
+        if self._tmp is not None:
+            self._tmp.cleanup()
+            self._tmp = None
 
     def __enter__(self) -> Simulator:
         return self
@@ -62,6 +64,8 @@ class Simulator:
             return None
         path = self._texture_files.get(spec.model.obj_id)
         if path is None:
+            if self._tmp is None:
+                self._tmp = tempfile.TemporaryDirectory(prefix="clutter-shape-textures-")
             path = str(Path(self._tmp.name) / f"texture_{spec.model.obj_id}.png")
             geometry.texture.save(path)
             self._texture_files[spec.model.obj_id] = path
@@ -140,26 +144,11 @@ class Simulator:
     ) -> list[ViewRecord]:
         rig = self.config.rig
         images = [render(self.world.client, camera, rig.near, rig.far, light) for camera in self.cameras]
-        full_masks = self._silhouettes(geometries, instances)
+        silhouettes = self._silhouettes(geometries, instances)
         views = []
         for k, (camera, image) in enumerate(zip(self.cameras, images, strict=True)):
             masks = [image.body == body.uid for body in bodies]
-            gt_info = []
-            for i, mask in enumerate(masks):
-                silhouette = full_masks[i][k]
-                count_all = int(silhouette.sum())
-                count_visib = int(mask.sum())
-                world_vertices = transform_points(instances[i].T_world_obj, geometries[i].vertices)
-                gt_info.append(
-                    {
-                        "bbox_obj": bbox_of_points(camera, world_vertices),
-                        "bbox_visib": bbox_of_mask(mask),
-                        "px_count_all": count_all,
-                        "px_count_valid": int((silhouette & (image.depth > 0)).sum()),
-                        "px_count_visib": count_visib,
-                        "visib_fract": min(count_visib / count_all, 1.0) if count_all else 0.0,
-                    }
-                )
+            gt_info = [gt_info_entry(silhouettes[i][k], mask, image.depth > 0) for i, mask in enumerate(masks)]
             views.append(
                 ViewRecord(camera=camera, rgb=image.rgb, depth=image.depth, masks_visib=masks, gt_info=gt_info)
             )
@@ -167,8 +156,8 @@ class Simulator:
 
     def _silhouettes(
         self, geometries: list[InstanceGeometry], instances: list[InstanceRecord]
-    ) -> list[list[np.ndarray]]:
-        """Per instance, per view: the (h, w) bool mask of the instance seen alone.
+    ) -> list[list[Silhouette]]:
+        """Per instance, per view: the instance seen alone, on BOP's enlarged canvas.
 
         A second, visual-only client holds one instance at a time: TinyRenderer pays for
         every body in its client, even far out of view, so this keeps the crops cheap.
@@ -189,13 +178,13 @@ class Simulator:
             world_vertices = transform_points(pose, geometry.vertices)
             per_view = []
             for camera in self.cameras:
-                mask = np.zeros((camera.height, camera.width), dtype=bool)
                 box = projected_box(camera, world_vertices, rig.near)
-                if box is not None:
-                    u0, v0, u1, v1 = box
-                    crop = render(cid, camera, rig.near, rig.far, Light(), crop=(u0, v0, u1 - u0, v1 - v0))
-                    mask[v0:v1, u0:u1] = crop.body == uid
-                per_view.append(mask)
+                if box is None:
+                    per_view.append(Silhouette(0, 0, np.zeros((0, 0), dtype=bool)))
+                    continue
+                u0, v0, u1, v1 = box
+                crop = render(cid, camera, rig.near, rig.far, Light(), crop=(u0, v0, u1 - u0, v1 - v0))
+                per_view.append(Silhouette(u0, v0, crop.body == uid))
             pb.removeBody(uid, physicsClientId=cid)
             result.append(per_view)
         return result
