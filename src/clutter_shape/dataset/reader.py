@@ -17,24 +17,11 @@ import numpy as np
 
 from clutter_shape.dataset import layout
 from clutter_shape.dataset.files import load_image, load_json, load_npz
+from clutter_shape.dataset.records import InstanceGT
 from clutter_shape.errors import ClutterShapeError
 from clutter_shape.geometry.camera import Camera
-from clutter_shape.objects.deformation import Deformation
 
 _RGB_EXTENSIONS = ("png", "jpg", "jpeg", "tif")
-
-
-@dataclass(frozen=True, eq=False)
-class ObjectGT:
-    """Ground truth of one instance from ``scene_objects.json`` (our layout only)."""
-
-    inst_id: int
-    obj_id: int
-    category: str
-    source_model: str
-    T_world_obj: np.ndarray
-    extent: np.ndarray
-    deformation: Deformation
 
 
 @dataclass(frozen=True, eq=False)
@@ -114,7 +101,7 @@ class ViewData:
 class SceneData:
     path: Path
     views: list[ViewData]
-    objects: list[ObjectGT] | None
+    objects: list[InstanceGT] | None
     """None for a plain BOP split without scene_objects.json."""
     seed: int | None = None
 
@@ -255,18 +242,7 @@ def load_scene(path: str | Path) -> SceneData:
     if objects_path.is_file():
         data = load_json(objects_path)
         try:
-            objects = [
-                ObjectGT(
-                    inst_id=int(o["inst_id"]),
-                    obj_id=int(o["obj_id"]),
-                    category=str(o["category"]),
-                    source_model=str(o["source_model"]),
-                    T_world_obj=np.asarray(o["T_world_obj"], dtype=np.float64).reshape(4, 4),
-                    extent=np.asarray(o["extent"], dtype=np.float64).reshape(3),
-                    deformation=Deformation.from_json(o["deformation"]),
-                )
-                for o in data["instances"]  # type: ignore[index]
-            ]
+            objects = [InstanceGT.from_json(o) for o in data["instances"]]  # type: ignore[index]
             seed = data.get("seed")  # type: ignore[union-attr]
         except (KeyError, TypeError, ValueError) as exc:
             raise ClutterShapeError(f"{objects_path}: malformed instance entry ({exc})") from None

@@ -1,4 +1,5 @@
-"""In-memory form of one simulated scene, as the writer stores it (spec section 1)."""
+"""In-memory form of a simulated scene (spec section 1): what the writer stores and,
+for the instances, what the reader gives back."""
 
 from __future__ import annotations
 
@@ -11,9 +12,11 @@ from clutter_shape.objects.deformation import Deformation
 
 
 @dataclass(frozen=True, eq=False)
-class InstanceRecord:
-    """Ground truth of one instance that stayed in the workspace."""
+class InstanceGT:
+    """Ground truth of one instance: an entry of ``scene_objects.json``."""
 
+    inst_id: int
+    """Index of the instance in scene_gt order (and in mask_visib file names)."""
     obj_id: int
     category: str
     source_model: str
@@ -23,10 +26,36 @@ class InstanceRecord:
     """(3,) canonical bounding-box size after deformation, metres."""
     deformation: Deformation
     colour: tuple[float, float, float]
-    held_out: bool
+    held_out_deformation: bool
     """True when the deformation came from the held-out range."""
-    gt_points: np.ndarray
-    """(P, 3) float32 points uniform on the complete deformed surface, canonical frame."""
+
+    def to_json(self) -> dict:
+        return {
+            "inst_id": self.inst_id,
+            "obj_id": self.obj_id,
+            "category": self.category,
+            "source_model": self.source_model,
+            "T_world_obj": np.asarray(self.T_world_obj, dtype=np.float64).tolist(),
+            "extent": [float(e) for e in self.extent],
+            "deformation": self.deformation.to_json(),
+            "color": [float(c) for c in self.colour],
+            "held_out_deformation": self.held_out_deformation,
+        }
+
+    @classmethod
+    def from_json(cls, data: dict) -> InstanceGT:
+        """Parse an entry; raises KeyError, TypeError or ValueError on malformed input."""
+        return cls(
+            inst_id=int(data["inst_id"]),
+            obj_id=int(data["obj_id"]),
+            category=str(data["category"]),
+            source_model=str(data["source_model"]),
+            T_world_obj=np.asarray(data["T_world_obj"], dtype=np.float64).reshape(4, 4),
+            extent=np.asarray(data["extent"], dtype=np.float64).reshape(3),
+            deformation=Deformation.from_json(data["deformation"]),
+            colour=tuple(float(c) for c in data.get("color", (0.5, 0.5, 0.5))),  # type: ignore[arg-type]
+            held_out_deformation=bool(data.get("held_out_deformation", False)),
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -47,7 +76,9 @@ class ViewRecord:
 @dataclass(frozen=True, eq=False)
 class SceneRecord:
     seed: int
-    instances: list[InstanceRecord]
+    instances: list[InstanceGT]
+    gt_points: list[np.ndarray]
+    """Per instance, (P, 3) float32 points uniform on its complete surface, canonical frame."""
     views: list[ViewRecord]
     removed: list[dict] = field(default_factory=list)
     """Objects that left the workspace, with what they were and where they went."""

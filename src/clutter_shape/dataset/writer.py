@@ -61,20 +61,7 @@ def scene_gt_json(record: SceneRecord) -> dict:
 
 def scene_objects_json(record: SceneRecord) -> dict:
     return {
-        "instances": [
-            {
-                "inst_id": i,
-                "obj_id": inst.obj_id,
-                "category": inst.category,
-                "source_model": inst.source_model,
-                "T_world_obj": np.asarray(inst.T_world_obj, dtype=np.float64).tolist(),
-                "extent": _floats(inst.extent),
-                "deformation": inst.deformation.to_json(),
-                "color": list(inst.colour),
-                "held_out_deformation": inst.held_out,
-            }
-            for i, inst in enumerate(record.instances)
-        ],
+        "instances": [inst.to_json() for inst in record.instances],
         "removed": record.removed,
         "settle": record.settle,
         "seed": record.seed,
@@ -95,7 +82,11 @@ def write_scene(split_dir: Path, index: int, record: SceneRecord, depth_scale: f
         save_json(tmp / layout.SCENE_GT_INFO, {str(k): v.gt_info for k, v in enumerate(record.views)})
         save_json(tmp / layout.SCENE_OBJECTS, scene_objects_json(record))
         save_npz(
-            tmp / layout.GT_SHAPES, {layout.gt_shape_key(i): inst.gt_points for i, inst in enumerate(record.instances)}
+            tmp / layout.GT_SHAPES,
+            {
+                layout.gt_shape_key(inst.inst_id): points
+                for inst, points in zip(record.instances, record.gt_points, strict=True)
+            },
         )
         for k, view in enumerate(record.views):
             save_png(layout.rgb_path(tmp, k), view.rgb)

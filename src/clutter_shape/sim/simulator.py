@@ -9,7 +9,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from clutter_shape.bullet import pybullet as pb
-from clutter_shape.dataset.records import InstanceRecord, SceneRecord, ViewRecord
+from clutter_shape.dataset.records import InstanceGT, SceneRecord, ViewRecord
 from clutter_shape.geometry.camera import Camera
 from clutter_shape.geometry.transforms import transform_points
 from clutter_shape.objects.instance import InstanceGeometry, instance_geometry
@@ -118,7 +118,8 @@ class Simulator:
 
         poses = {i: world.pose(bodies[i]) for i in kept}
         instances = [
-            InstanceRecord(
+            InstanceGT(
+                inst_id=inst_id,
                 obj_id=specs[i].model.obj_id,
                 category=specs[i].model.category,
                 source_model=specs[i].model.name,
@@ -126,21 +127,23 @@ class Simulator:
                 extent=geometries[i].extent,
                 deformation=specs[i].deformation,
                 colour=specs[i].colour,
-                held_out=specs[i].held_out,
-                gt_points=geometries[i].sample_surface(cfg.gt_shape_points, int(sample_seeds[i])),
+                held_out_deformation=specs[i].held_out,
             )
-            for i in kept
+            for inst_id, i in enumerate(kept)
         ]
+        gt_points = [geometries[i].sample_surface(cfg.gt_shape_points, int(sample_seeds[i])) for i in kept]
         views = self._render_views(light, [bodies[i] for i in kept], [geometries[i] for i in kept], instances)
         settle = {
             "steps_with_walls": steps_walls,
             "steps_without_walls": steps_free,
             "at_rest": bool(rest_walls and rest_free),
         }
-        return SceneRecord(seed=seed, instances=instances, views=views, removed=removed, settle=settle)
+        return SceneRecord(
+            seed=seed, instances=instances, gt_points=gt_points, views=views, removed=removed, settle=settle
+        )
 
     def _render_views(
-        self, light: Light, bodies: list[Body], geometries: list[InstanceGeometry], instances: list[InstanceRecord]
+        self, light: Light, bodies: list[Body], geometries: list[InstanceGeometry], instances: list[InstanceGT]
     ) -> list[ViewRecord]:
         rig = self.config.rig
         images = [render(self.world.client, camera, rig.near, rig.far, light) for camera in self.cameras]
@@ -154,9 +157,7 @@ class Simulator:
             )
         return views
 
-    def _silhouettes(
-        self, geometries: list[InstanceGeometry], instances: list[InstanceRecord]
-    ) -> list[list[Silhouette]]:
+    def _silhouettes(self, geometries: list[InstanceGeometry], instances: list[InstanceGT]) -> list[list[Silhouette]]:
         """Per instance, per view: the instance seen alone, on BOP's enlarged canvas.
 
         A second, visual-only client holds one instance at a time: TinyRenderer pays for
