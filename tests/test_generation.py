@@ -92,7 +92,7 @@ def test_killed_run_resumes_to_the_same_files(serial_run, tmp_path):
     out = tmp_path / "data"
     command = [sys.executable, "-m", "clutter_shape.cli.main", "simulate", str(out), "--split", "train"]
     command += ["--scenes", "2", "--objects", "5-6", "--seed", "3", "--quiet"]
-    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         deadline = time.monotonic() + 120
         while not (out / "train" / "000000").is_dir() and time.monotonic() < deadline:
@@ -100,8 +100,7 @@ def test_killed_run_resumes_to_the_same_files(serial_run, tmp_path):
                 break
             time.sleep(0.05)
     finally:
-        if process.poll() is None:
-            os.kill(process.pid, signal.SIGKILL)
+        os.killpg(process.pid, signal.SIGKILL)  # the run and its workers, as a closed terminal would
         process.wait()
     assert (out / "train" / "000000").is_dir(), "the first scene never appeared"
     complete = [p for p in (out / "train").iterdir() if not p.name.startswith(layout.TMP_PREFIX)]

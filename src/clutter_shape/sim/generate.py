@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import ctypes
 import multiprocessing as mp
 import os
 import re
 import shutil
 import signal
-import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
 from multiprocessing import util as mp_util
@@ -69,6 +67,8 @@ class GenerationJob:
     objects: tuple[int, int]
     seed: int
     config: SimulationConfig
+    parent_pid: int
+    """The generating process: a worker whose parent changed takes no new scene."""
 
 
 SCENES_PER_PROCESS = 20
@@ -77,20 +77,9 @@ SCENES_PER_PROCESS = 20
 _WORKER: tuple[GenerationJob, Simulator] | None = None
 
 
-def _die_with_parent() -> None:
-    """Ask Linux to kill this worker when its parent dies (a killed ``simulate`` must not
-    leave workers writing scenes behind it). Elsewhere the workers end with the pool."""
-    if sys.platform.startswith("linux"):
-        try:
-            ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-        except (OSError, AttributeError):
-            pass
-
-
 def _init_worker(job: GenerationJob) -> None:
     global _WORKER
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
-    _die_with_parent()
     simulator = Simulator(load_library(job.library_path), job.instances, job.config)
     _WORKER = (job, simulator)
     # Pool workers leave through os._exit: close the simulator (its temporary textures)
@@ -101,6 +90,8 @@ def _init_worker(job: GenerationJob) -> None:
 def _make_scene(index: int) -> int:
     assert _WORKER is not None, "worker not initialised"
     job, simulator = _WORKER
+    if os.getppid() != job.parent_pid:  # the run was killed: take no new scene (idle workers end on EOF)
+        os._exit(1)
     low, high = job.objects
     count = int(np.random.default_rng([job.seed, index, 1]).integers(low, high + 1))
     record = simulator.simulate(count, scene_seed(job.seed, index))
@@ -194,7 +185,7 @@ def generate_split(
     _remove_stale_temporaries(split_dir)
 
     todo = [i for i in range(scenes) if not (split_dir / layout.scene_name(i)).is_dir()]
-    job = GenerationJob(split_dir, library_path, instances, (low, high), seed, config)
+    job = GenerationJob(split_dir, library_path, instances, (low, high), seed, config, os.getpid())
     done = []
     with tqdm(
         total=scenes, initial=scenes - len(todo), desc=f"simulate {split}", unit="scene", disable=not progress

@@ -1,0 +1,54 @@
+"""``clutter-shape evaluate``: the paper's tables for predictions of one or more splits."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from clutter_shape.atomic_io import atomic_write
+from clutter_shape.errors import ClutterShapeError
+from clutter_shape.evaluation.segmentation_eval import evaluate_segmentation_split
+from clutter_shape.evaluation.tables import clutter_level, segmentation_table
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser(
+        "evaluate",
+        help="score predictions: the paper's Table II (segmentation AP)",
+        description="Score the predictions under each --pred ROOT (one method each; scenes at "
+        "ROOT/<split>/<scene> or, for one split, ROOT/<scene>) on the given splits. Prints Table II in "
+        "Markdown; --json writes every figure.",
+    )
+    parser.add_argument("splits", type=Path, nargs="+", help="DATASET/SPLIT folders")
+    parser.add_argument("--pred", type=Path, action="append", required=True, help="prediction root (repeatable)")
+    parser.add_argument("--name", action="append", help="row name of each --pred (default: its folder name)")
+    parser.add_argument("--json", type=Path, help="write all figures as JSON here")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    parser.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    names = args.name or [p.name for p in args.pred]
+    if len(names) != len(args.pred):
+        raise ClutterShapeError("give one --name per --pred")
+    for split in args.splits:
+        if not split.is_dir():
+            raise ClutterShapeError(f"split folder not found: {split}")
+    table: dict[str, dict[str, dict]] = {}
+    details: dict[str, dict[str, dict]] = {}
+    for name, root in zip(names, args.pred, strict=True):
+        if not root.is_dir():
+            raise ClutterShapeError(f"prediction folder not found: {root}")
+        for split in args.splits:
+            result = evaluate_segmentation_split(split, root, progress=not args.quiet)
+            column = clutter_level(split)
+            table.setdefault(name, {})[column] = {"mAP": result.mAP, "AP25": result.AP25, "AP50": result.AP50}
+            details.setdefault(name, {})[split.name] = {"column": column, **result.to_json()}
+    print("Table II: instance segmentation of the fused cloud (%)\n")
+    print(segmentation_table(table))
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_write(args.json) as handle:
+            handle.write((json.dumps({"segmentation": details}, indent=1, sort_keys=True) + "\n").encode())
+    return 0

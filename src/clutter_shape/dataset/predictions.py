@@ -1,0 +1,77 @@
+"""Prediction files (spec section 2): ``segmentation.npz`` of one scene."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from clutter_shape.dataset.files import load_npz, save_npz
+from clutter_shape.errors import ClutterShapeError
+
+SEGMENTATION = "segmentation.npz"
+
+
+@dataclass(frozen=True, eq=False)
+class Segmentation:
+    points: np.ndarray
+    """(n, 3) float32 world metres: the fused observed cloud the method used."""
+    instance: np.ndarray
+    """(n,) int32 index into the instances, -1 = none."""
+    category: np.ndarray
+    """(n,) int32 category id per point, -1 = none."""
+    instance_category: np.ndarray
+    """(m,) int32."""
+    instance_score: np.ndarray
+    """(m,) float32 in 0..1, used to rank instances."""
+
+    def validate(self, where: str) -> None:
+        n, m = len(self.points), len(self.instance_category)
+        if self.points.ndim != 2 or self.points.shape[1] != 3:
+            raise ClutterShapeError(f"{where}: points must be (n, 3), got {self.points.shape}")
+        if self.instance.shape != (n,) or self.category.shape != (n,):
+            raise ClutterShapeError(f"{where}: instance and category need one value per point")
+        if self.instance_score.shape != (m,):
+            raise ClutterShapeError(f"{where}: instance_score needs one value per instance")
+        if n and (self.instance.min() < -1 or self.instance.max() >= m):
+            raise ClutterShapeError(f"{where}: instance indices must lie in -1..{m - 1}")
+
+
+def save_segmentation(pred_dir: Path, segmentation: Segmentation) -> Path:
+    """Write ``pred_dir/segmentation.npz`` atomically."""
+    segmentation.validate(str(pred_dir))
+    pred_dir.mkdir(parents=True, exist_ok=True)
+    path = pred_dir / SEGMENTATION
+    tmp = pred_dir / f".{SEGMENTATION}.tmp"
+    save_npz(
+        tmp,
+        {
+            "points": segmentation.points.astype(np.float32),
+            "instance": segmentation.instance.astype(np.int32),
+            "category": segmentation.category.astype(np.int32),
+            "instance_category": segmentation.instance_category.astype(np.int32),
+            "instance_score": segmentation.instance_score.astype(np.float32),
+        },
+    )
+    tmp.replace(path)
+    return path
+
+
+def load_segmentation(pred_dir: Path) -> Segmentation:
+    path = Path(pred_dir) / SEGMENTATION
+    data = load_npz(path)
+    missing = [k for k in ("points", "instance", "category", "instance_category", "instance_score") if k not in data]
+    if missing:
+        raise ClutterShapeError(f"{path}: missing {', '.join(missing)}")
+    segmentation = Segmentation(
+        points=data["points"].astype(np.float32).reshape(-1, 3)
+        if data["points"].size
+        else np.zeros((0, 3), np.float32),
+        instance=data["instance"].astype(np.int64),
+        category=data["category"].astype(np.int64),
+        instance_category=data["instance_category"].astype(np.int64),
+        instance_score=data["instance_score"].astype(np.float64),
+    )
+    segmentation.validate(str(path))
+    return segmentation

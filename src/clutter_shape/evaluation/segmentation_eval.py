@@ -1,0 +1,84 @@
+"""Scoring segmentation predictions of a split against its ground truth (Table II)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+from tqdm import tqdm
+
+from clutter_shape.dataset.predictions import Segmentation, load_segmentation
+from clutter_shape.dataset.reader import load_scene, scene_dirs
+from clutter_shape.errors import ClutterShapeError
+from clutter_shape.evaluation.segmentation_ap import (
+    SceneInstances,
+    SegmentationAP,
+    SegmentationAPConfig,
+    segmentation_ap,
+)
+from clutter_shape.geometry.pointcloud import FusedCloud, FusionConfig, fuse_scene
+from clutter_shape.objects.categories import CATEGORY_NAMES, category_id
+
+
+def predictions_on_cloud(cloud: FusedCloud, prediction: Segmentation, voxel_size: float) -> np.ndarray:
+    """The predicted instance of every ground-truth cloud point.
+
+    When the method used the standard fused cloud, its points are the ground truth's and
+    are taken as they are; otherwise each ground-truth point takes the instance of the
+    nearest predicted point within one voxel (-1 beyond), so every method is scored on
+    the same points.
+    """
+    if prediction.points.shape == cloud.points.shape and np.allclose(prediction.points, cloud.points, atol=1e-6):
+        return prediction.instance
+    if len(prediction.points) == 0 or len(cloud) == 0:
+        return np.full(len(cloud), -1, dtype=np.int64)
+    distance, index = cKDTree(prediction.points).query(cloud.points, distance_upper_bound=voxel_size)
+    found = np.isfinite(distance)
+    out = np.full(len(cloud), -1, dtype=np.int64)
+    out[found] = prediction.instance[index[found]]
+    return out
+
+
+def scene_instances(scene_dir: Path, pred_dir: Path, fusion: FusionConfig) -> SceneInstances:
+    scene = load_scene(scene_dir)
+    if scene.objects is None:
+        raise ClutterShapeError(f"{scene_dir}: no scene_objects.json, so no ground-truth categories")
+    cloud = fuse_scene(scene, fusion)
+    prediction = load_segmentation(pred_dir)
+    return SceneInstances(
+        gt_instance=cloud.labels,
+        gt_category={obj.inst_id: category_id(obj.category) for obj in scene.objects},
+        pred_instance=predictions_on_cloud(cloud, prediction, fusion.voxel_size),
+        pred_category=prediction.instance_category,
+        pred_score=prediction.instance_score,
+    )
+
+
+def find_prediction_dirs(split_dir: Path, pred_root: Path) -> list[tuple[Path, Path]]:
+    """(scene, prediction folder) pairs: ``pred_root/<split>/<scene>`` or ``pred_root/<scene>``."""
+    scenes = scene_dirs(split_dir)
+    base = pred_root / split_dir.name if (pred_root / split_dir.name).is_dir() else pred_root
+    pairs = [(scene, base / scene.name) for scene in scenes]
+    missing = [p for _, p in pairs if not p.is_dir()]
+    if missing:
+        raise ClutterShapeError(
+            f"no prediction for {len(missing)} of {len(pairs)} scenes of {split_dir}, e.g. {missing[0]}"
+        )
+    return pairs
+
+
+def evaluate_segmentation_split(
+    split_dir: Path,
+    pred_root: Path,
+    fusion: FusionConfig | None = None,
+    config: SegmentationAPConfig | None = None,
+    progress: bool = True,
+) -> SegmentationAP:
+    fusion = fusion or FusionConfig()
+    pairs = find_prediction_dirs(split_dir, pred_root)
+    scenes = [
+        scene_instances(scene, pred, fusion)
+        for scene, pred in tqdm(pairs, desc=f"evaluate {split_dir.name}", unit="scene", disable=not progress)
+    ]
+    return segmentation_ap(scenes, CATEGORY_NAMES, config)

@@ -1,0 +1,39 @@
+"""The paper's tables in Markdown."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from clutter_shape.errors import ClutterShapeError
+
+CLUTTER_LEVELS = {(5, 15): "Random", (5, 5): "Easy", (10, 10): "Normal", (15, 15): "Hard"}
+"""Table columns by the split's objects per scene (dataset.json)."""
+
+
+def clutter_level(split_dir: Path) -> str:
+    """ "Random", "Easy", "Normal" or "Hard" from the split's settings, else the split's name."""
+    manifest = split_dir.parent / "dataset.json"
+    try:
+        settings = json.loads(manifest.read_text())["splits"][split_dir.name]
+        return CLUTTER_LEVELS.get(tuple(settings["objects"]), split_dir.name)
+    except (OSError, KeyError, TypeError, ValueError):
+        return split_dir.name
+
+
+def segmentation_table(results: dict[str, dict[str, dict]]) -> str:
+    """Table II: ``results[method][column] = {"mAP", "AP25", "AP50"}`` (0..1) -> Markdown, in %."""
+    if not results:
+        raise ClutterShapeError("nothing to tabulate")
+    order = ["Random", "Easy", "Normal", "Hard"]
+    columns = sorted({c for r in results.values() for c in r}, key=lambda c: (order.index(c) if c in order else 9, c))
+    head = "| Method | " + " | ".join(f"{c} mAP | {c} AP25 | {c} AP50" for c in columns) + " |"
+    rule = "|---|" + "---|" * (3 * len(columns))
+    rows = []
+    for method, by_column in results.items():
+        cells = []
+        for column in columns:
+            r = by_column.get(column)
+            cells += ["-"] * 3 if r is None else [f"{100 * r[k]:.2f}" for k in ("mAP", "AP25", "AP50")]
+        rows.append(f"| {method} | " + " | ".join(cells) + " |")
+    return "\n".join([head, rule, *rows])

@@ -1,0 +1,105 @@
+"""Typed configuration of the point segmentation network, its grouping and its training."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+
+@dataclass(frozen=True)
+class PointNetConfig:
+    """Backbone: a kNN point U-Net over a voxel hierarchy of the fused cloud.
+
+    Level 0 is the fused cloud itself (4 mm voxels); each further level pools the previous
+    one into coarser voxels, so a fixed k neighbours reach further at every level: the
+    coarsest level sees a whole object and its neighbours, which telling a box from a tall
+    box or a can from a cup needs.
+    """
+
+    voxel_sizes: tuple[float, ...] = (0.012, 0.03, 0.07)
+    """Voxel edge of levels 1, 2, 3, metres (level 0: the input points)."""
+    channels: tuple[int, ...] = (32, 96, 192, 256)
+    """Feature width at levels 0..3."""
+    neighbours: tuple[int, ...] = (8, 16, 16, 16)
+    """k of the kNN graph at levels 0..3. Level 0 holds most points; k = 8 there costs a
+    fifth of k = 16 (the gathered neighbour tensors stop fitting in cache)."""
+    embedding: int = 32
+    """Width of the per-point embedding exposed to later stages (affinity fusion)."""
+    use_normals: bool = False
+    """Append PCA normals (from the kNN graph of level 0) to the input features."""
+
+    @property
+    def input_channels(self) -> int:
+        return 6 + (3 if self.use_normals else 0)  # xyz, rgb (+ normals)
+
+
+@dataclass(frozen=True)
+class GroupingConfig:
+    """SoftGroup-style grouping of points shifted by their predicted offsets."""
+
+    score_threshold: float = 0.2
+    """A point joins the grouping of every category it scores above this (soft assignment)."""
+    link_radius: float = 0.007
+    """Points closer than this on the surface may be linked (metres, about 2 voxels) ..."""
+    shift_tolerance: float = 0.02
+    """... when their shifted positions (point + offset) lie closer than this: two touching
+    objects are cut where their points start pointing at different centres."""
+    neighbours: int = 8
+    """Links considered per point."""
+    class_agnostic: bool = True
+    """Also group all points regardless of category: the refinement then names them, which
+    rescues objects whose per-point scores are spread over several categories."""
+    min_points: int = 30
+    """Smaller proposals are dropped."""
+    min_kept_fraction: float = 0.5
+    """A proposal that loses more than half of its points to better-scored ones is dropped."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training of the point network (``clutter-shape train segmentation --method point``)."""
+
+    epochs: int = 18
+    scenes_per_step: int = 2
+    learning_rate: float = 2e-3
+    weight_decay: float = 1e-4
+    offset_weight: float = 1.0
+    seed: int = 0
+    max_train_scenes: int = 300
+    """Use at most this many scenes of the training split (the first ones)."""
+    val_scenes: int = 10
+    """Scenes of the validation split scored (mAP) after each epoch."""
+    device: str = "cpu"
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """The proposal classifier (SoftGroup's top-down refinement), see ``segmentation.refine``."""
+
+    points: int = 256
+    """Points sampled from each proposal."""
+    width: int = 128
+    epochs: int = 30
+    batch: int = 64
+    learning_rate: float = 2e-3
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class PointSegConfig:
+    network: PointNetConfig = field(default_factory=PointNetConfig)
+    grouping: GroupingConfig = field(default_factory=GroupingConfig)
+    refine: RefineConfig = field(default_factory=RefineConfig)
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, data: dict) -> PointSegConfig:
+        def tuples(d: dict) -> dict:
+            return {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+
+        return cls(
+            network=PointNetConfig(**tuples(data["network"])),
+            grouping=GroupingConfig(**tuples(data["grouping"])),
+            refine=RefineConfig(**tuples(data.get("refine", {}))),
+        )

@@ -1,0 +1,86 @@
+"""Model files: one torch file with the weights, the configuration and the category list.
+
+Loaded with ``torch.load(weights_only=True)``: a model file cannot run code.
+"""
+
+from __future__ import annotations
+
+import io
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from clutter_shape.atomic_io import atomic_write
+from clutter_shape.errors import ClutterShapeError
+from clutter_shape.objects.categories import CATEGORY_NAMES
+from clutter_shape.segmentation.config import PointSegConfig
+from clutter_shape.segmentation.pointnet import PointSegNet
+from clutter_shape.segmentation.refine import ProposalNet
+
+FORMAT = "clutter-shape-segmentation/1"
+SHIPPED_POINT_MODEL = Path(__file__).parent / "data" / "point_segmentation.pt"
+"""The model `segment --method point` uses by default (made by `train segmentation`)."""
+
+
+@dataclass(frozen=True, eq=False)
+class PointModel:
+    """A loaded point model: backbone, proposal refiner (None in older files), settings."""
+
+    network: PointSegNet
+    refiner: ProposalNet | None
+    config: PointSegConfig
+    training: dict
+
+
+def _cpu_state(module: torch.nn.Module) -> dict:
+    return {k: v.detach().cpu() for k, v in module.state_dict().items()}
+
+
+def save_model(
+    path: Path, network: PointSegNet, config: PointSegConfig, training: dict, refiner: ProposalNet | None = None
+) -> None:
+    payload = {
+        "format": FORMAT,
+        "method": "point",
+        "config": config.to_json(),
+        "categories": list(CATEGORY_NAMES),
+        "state_dict": _cpu_state(network),
+        "refiner_state_dict": None if refiner is None else _cpu_state(refiner),
+        "training": training,
+    }
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_write(path) as handle:
+        handle.write(buffer.getvalue())
+
+
+def load_model(path: Path, device: str = "cpu") -> PointModel:
+    """The networks of a model file, in eval mode on ``device``."""
+    path = Path(path)
+    if not path.is_file():
+        raise ClutterShapeError(f"model file not found: {path}")
+    try:
+        payload = torch.load(path, map_location=device, weights_only=True)
+    except Exception as exc:  # torch raises many kinds for damaged files
+        raise ClutterShapeError(f"cannot read model file {path}: {str(exc).splitlines()[0][:200]}") from None
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise ClutterShapeError(f"{path} is not a {FORMAT} model file")
+    if payload.get("categories") != list(CATEGORY_NAMES[: len(payload.get("categories", []))]):
+        raise ClutterShapeError(f"{path} was trained on other categories: {payload.get('categories')}")
+    try:
+        config = PointSegConfig.from_json(payload["config"])
+        network = PointSegNet(config.network, len(payload["categories"]))
+        network.load_state_dict(payload["state_dict"])
+        refiner = None
+        if payload.get("refiner_state_dict") is not None:
+            refiner = ProposalNet(len(payload["categories"]), config.refine.width)
+            refiner.load_state_dict(payload["refiner_state_dict"])
+            refiner.to(device).eval()
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise ClutterShapeError(
+            f"model file {path} does not fit the network: {str(exc).splitlines()[0][:200]}"
+        ) from None
+    network.to(device).eval()
+    return PointModel(network=network, refiner=refiner, config=config, training=payload.get("training", {}))

@@ -1,0 +1,98 @@
+"""Running a trained point network on a cloud: probabilities, offsets, embeddings, instances."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from clutter_shape.dataset.predictions import Segmentation
+from clutter_shape.geometry.pointcloud import FusedCloud
+from clutter_shape.segmentation.config import PointSegConfig
+from clutter_shape.segmentation.grouping import InstanceSet, proposals, resolve_overlaps
+from clutter_shape.segmentation.hierarchy import build_hierarchy
+from clutter_shape.segmentation.model_io import SHIPPED_POINT_MODEL, load_model
+from clutter_shape.segmentation.pointnet import estimate_normals, hierarchy_tensors, input_features
+from clutter_shape.segmentation.refine import ProposalNet, score_proposals
+
+
+@dataclass(frozen=True, eq=False)
+class PointOutputs:
+    """Per-point outputs of the network."""
+
+    probabilities: np.ndarray
+    """(n, num_categories) float32 softmax category scores."""
+    offsets: np.ndarray
+    """(n, 3) float32 predicted vector to the instance centre, metres."""
+    embedding: np.ndarray
+    """(n, embedding) float32 features: what the affinity fusion of the RGB branch consumes."""
+
+
+def instances_from_outputs(
+    points: np.ndarray,
+    offsets: np.ndarray,
+    probabilities: np.ndarray,
+    config: PointSegConfig,
+    refiner: ProposalNet | None,
+    device: str = "cpu",
+) -> InstanceSet:
+    """Soft grouping, then (with a refiner) each proposal renamed and scored by
+    p(category) x predicted IoU, then overlaps resolved by score."""
+    found = proposals(points, offsets, probabilities, config.grouping)
+    if refiner is not None and found:
+        members = [m for _, _, m in found]
+        categories, probability, iou = score_proposals(refiner, points, members, config.refine.points, device)
+        found = [(float(p * i), int(c), m) for c, p, i, m in zip(categories, probability, iou, members, strict=True)]
+    return resolve_overlaps(found, len(points), config.grouping)
+
+
+class PointSegmenter:
+    """The point method: ``outputs`` for per-point predictions, ``segment`` for instances."""
+
+    def __init__(self, model_path: str | Path | None = None, device: str = "cpu"):
+        self.device = device
+        self.model_path = Path(model_path) if model_path is not None else SHIPPED_POINT_MODEL
+        model = load_model(self.model_path, device)
+        self.network, self.refiner = model.network, model.refiner
+        self.config, self.training = model.config, model.training
+
+    @torch.no_grad()
+    def outputs(self, points: np.ndarray, colors: np.ndarray) -> PointOutputs:
+        cfg = self.config.network
+        n = len(points)
+        num_categories = self.network.semantic_head.out_features
+        if n == 0:
+            return PointOutputs(
+                np.zeros((0, num_categories), np.float32),
+                np.zeros((0, 3), np.float32),
+                np.zeros((0, cfg.embedding), np.float32),
+            )
+        hierarchy = build_hierarchy(points, cfg.voxel_sizes, cfg.neighbours)
+        normals = estimate_normals(hierarchy.points[0], hierarchy.neighbours[0]) if cfg.use_normals else None
+        features = torch.from_numpy(input_features(points, colors, normals)).to(self.device)
+        result = self.network(features, hierarchy_tensors(hierarchy, self.device))
+        return PointOutputs(
+            probabilities=torch.softmax(result["semantic"], dim=1).cpu().numpy(),
+            offsets=result["offset"].cpu().numpy(),
+            embedding=result["embedding"].cpu().numpy(),
+        )
+
+    def instances(self, points: np.ndarray, outputs: PointOutputs) -> InstanceSet:
+        return instances_from_outputs(
+            points, outputs.offsets, outputs.probabilities, self.config, self.refiner, self.device
+        )
+
+    def segment(self, cloud: FusedCloud) -> Segmentation:
+        """The spec's segmentation of a fused cloud."""
+        outputs = self.outputs(cloud.points, cloud.colors)
+        found = self.instances(cloud.points, outputs)
+        category = outputs.probabilities.argmax(axis=1).astype(np.int32) if len(cloud) else np.zeros(0, np.int32)
+        return Segmentation(
+            points=cloud.points,
+            instance=found.instance,
+            category=category,
+            instance_category=found.category,
+            instance_score=found.score,
+        )

@@ -1,0 +1,161 @@
+"""Top-down refinement of proposals (SoftGroup's second stage, simplified).
+
+Per-point category scores in a dense pile are noisy, while a whole object is easy to
+recognise. A small PointNet looks at each proposal's points in the proposal's own frame
+(centred, metric size kept) and predicts its category and its IoU with the object it
+covers; a proposal's score is p(category) x predicted IoU, so full objects outrank
+fragments and merges of two objects when proposals overlap.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+from torch import nn
+
+from clutter_shape.segmentation.config import RefineConfig
+from clutter_shape.segmentation.samples import CloudSample
+
+LOCAL_SCALE = 0.1
+"""Proposal coordinates enter the network in units of 10 cm (sizes stay metric)."""
+
+
+class ProposalNet(nn.Module):
+    """PointNet over a proposal: (b, p, 4) features -> category logits (b, c) and IoU (b,)."""
+
+    def __init__(self, num_categories: int, width: int = 128):
+        super().__init__()
+        self.points = nn.Sequential(
+            nn.Conv1d(4, width // 2, 1), nn.BatchNorm1d(width // 2), nn.ReLU(inplace=True),
+            nn.Conv1d(width // 2, width, 1), nn.BatchNorm1d(width), nn.ReLU(inplace=True),
+            nn.Conv1d(width, 2 * width, 1), nn.BatchNorm1d(2 * width), nn.ReLU(inplace=True),
+        )  # fmt: skip
+        self.head = nn.Sequential(
+            nn.Linear(4 * width, 2 * width), nn.BatchNorm1d(2 * width), nn.ReLU(inplace=True),
+            nn.Linear(2 * width, width), nn.ReLU(inplace=True),
+        )  # fmt: skip
+        self.category = nn.Linear(width, num_categories)
+        self.iou = nn.Linear(width, 1)
+
+    def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        x = self.points(features.transpose(1, 2))
+        pooled = torch.cat([x.amax(dim=2), x.mean(dim=2)], dim=1)
+        h = self.head(pooled)
+        return self.category(h), torch.sigmoid(self.iou(h)).squeeze(1)
+
+
+def proposal_features(points: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
+    """(count, 4) float32: sampled points relative to the proposal centroid (/ 0.1 m) and their height."""
+    chosen = rng.choice(len(points), count, replace=len(points) < count)
+    picked = points[chosen].astype(np.float64)
+    local = (picked - points.mean(axis=0)) / LOCAL_SCALE
+    return np.concatenate([local, picked[:, 2:3] / 0.3], axis=1).astype(np.float32)
+
+
+def _rotate_z(features: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    angle = rng.uniform(0, 2 * np.pi)
+    c, s = np.cos(angle), np.sin(angle)
+    out = features.copy()
+    out[:, 0], out[:, 1] = c * features[:, 0] - s * features[:, 1], s * features[:, 0] + c * features[:, 1]
+    if rng.integers(2):
+        out[:, 0] = -out[:, 0]
+    return out
+
+
+def _touch(tree: cKDTree, points: np.ndarray, gap: float = 0.006) -> bool:
+    return bool(np.isfinite(tree.query(points, distance_upper_bound=gap)[0]).any())
+
+
+class ProposalExamples:
+    """Training proposals drawn from ground truth: whole instances, cut instances (IoU =
+    kept fraction) and two touching instances merged (IoU = larger part / union)."""
+
+    def __init__(self, samples: list[CloudSample], min_points: int = 30):
+        self.instances: list[tuple[np.ndarray, int, list[int]]] = []  # points, category, touching
+        for sample in samples:
+            ids = [i for i in sample.instance_category if np.sum(sample.instance == i) >= min_points]
+            clouds = {i: sample.points[sample.instance == i] for i in ids}
+            trees = {i: cKDTree(clouds[i]) for i in ids}
+            base = len(self.instances)
+            index = {i: base + n for n, i in enumerate(ids)}
+            for i in ids:
+                touching = [
+                    index[j]
+                    for j in ids
+                    if j != i and np.isfinite(trees[j].query(clouds[i], distance_upper_bound=0.006)[0]).any()
+                ]
+                self.instances.append((clouds[i], sample.instance_category[i], touching))
+
+    def __len__(self) -> int:
+        return len(self.instances)
+
+    def draw(self, index: int, rng: np.random.Generator, count: int) -> tuple[np.ndarray, int, float]:
+        points, category, touching = self.instances[index]
+        kind = rng.random()
+        iou = 1.0
+        if kind < 0.3:  # cut by a random plane through the object
+            normal = rng.normal(size=3)
+            normal /= np.linalg.norm(normal)
+            side = (points - points.mean(axis=0)) @ normal
+            keep = side <= np.quantile(side, rng.uniform(0.3, 1.0))
+            iou = float(keep.mean())
+            points = points[keep]
+        elif kind < 0.5 and touching:  # merged with a touching neighbour
+            other, other_category, _ = self.instances[touching[rng.integers(len(touching))]]
+            union = len(points) + len(other)
+            if len(other) > len(points):
+                category = other_category
+            iou = max(len(points), len(other)) / union
+            points = np.concatenate([points, other])
+        return _rotate_z(proposal_features(points, count, rng), rng), category, iou
+
+
+def train_refiner(
+    examples: ProposalExamples, num_categories: int, config: RefineConfig, device: str, progress=None
+) -> ProposalNet:
+    torch.manual_seed(config.seed)
+    network = ProposalNet(num_categories, config.width).to(device)
+    optimizer = torch.optim.AdamW(network.parameters(), lr=config.learning_rate, weight_decay=1e-4)
+    steps = config.epochs * int(np.ceil(len(examples) / config.batch))
+    scheduler = torch.optim.lr_scheduler.OneCycleLR(optimizer, max_lr=config.learning_rate, total_steps=steps)
+    network.train()
+    for epoch in range(config.epochs):
+        rng = np.random.default_rng([config.seed, epoch])
+        order = rng.permutation(len(examples))
+        correct = total = 0
+        for start in range(0, len(order), config.batch):
+            batch = [examples.draw(int(i), rng, config.points) for i in order[start : start + config.batch]]
+            if len(batch) < 2:
+                continue
+            features = torch.from_numpy(np.stack([b[0] for b in batch])).to(device)
+            target = torch.tensor([b[1] for b in batch], device=device)
+            iou = torch.tensor([b[2] for b in batch], dtype=torch.float32, device=device)
+            logits, predicted_iou = network(features)
+            loss = nn.functional.cross_entropy(logits, target) + nn.functional.smooth_l1_loss(
+                predicted_iou, iou, beta=0.1
+            )
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            scheduler.step()
+            correct += int((logits.argmax(1) == target).sum())
+            total += len(batch)
+        if progress is not None:
+            progress(f"refiner epoch {epoch + 1}/{config.epochs}: accuracy {100 * correct / max(total, 1):.1f}%")
+    return network.eval()
+
+
+@torch.no_grad()
+def score_proposals(
+    network: ProposalNet, points: np.ndarray, proposals: list[np.ndarray], count: int, device: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Category (m,), probability (m,) and predicted IoU (m,) of each proposal (index arrays into points)."""
+    if not proposals:
+        return np.zeros(0, np.int64), np.zeros(0, np.float32), np.zeros(0, np.float32)
+    rng = np.random.default_rng(0)
+    features = torch.from_numpy(np.stack([proposal_features(points[p], count, rng) for p in proposals])).to(device)
+    logits, iou = network(features)
+    probabilities = torch.softmax(logits, dim=1)
+    best = probabilities.max(dim=1)
+    return best.indices.cpu().numpy(), best.values.cpu().numpy(), iou.cpu().numpy()

@@ -1,0 +1,70 @@
+"""Training samples: fused clouds with per-point instance and category targets."""
+
+from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from clutter_shape.dataset.reader import load_scene
+from clutter_shape.errors import ClutterShapeError
+from clutter_shape.geometry.pointcloud import FusedCloud, FusionConfig, fuse_scene
+from clutter_shape.objects.categories import category_id
+
+
+@dataclass(frozen=True, eq=False)
+class CloudSample:
+    """A scene's fused cloud with ground truth, as the network trains on it."""
+
+    name: str
+    points: np.ndarray
+    """(n, 3) float32 metres."""
+    colors: np.ndarray
+    """(n, 3) uint8."""
+    instance: np.ndarray
+    """(n,) int32 ground-truth instance (scene_gt order), -1 for none."""
+    instance_category: dict[int, int]
+    """Category id of each ground-truth instance."""
+
+    @property
+    def semantic(self) -> np.ndarray:
+        """(n,) int64 category per point, -1 where there is no instance."""
+        lookup = np.full(max(self.instance_category, default=-1) + 2, -1, dtype=np.int64)
+        for inst, cat in self.instance_category.items():
+            lookup[inst] = cat
+        return np.where(self.instance >= 0, lookup[np.maximum(self.instance, 0)], -1)
+
+    @property
+    def centre_offsets(self) -> np.ndarray:
+        """(n, 3) float32 vector from each point to the centroid of its instance's points (0 for none)."""
+        offsets = np.zeros_like(self.points)
+        labelled = self.instance >= 0
+        if np.any(labelled):
+            ids = self.instance[labelled]
+            counts = np.bincount(ids)
+            sums = np.stack([np.bincount(ids, weights=self.points[labelled, j]) for j in range(3)], 1)
+            centres = sums / np.maximum(counts, 1)[:, None]
+            offsets[labelled] = centres[ids] - self.points[labelled]
+        return offsets
+
+
+def sample_from_cloud(name: str, cloud: FusedCloud, categories: dict[int, int]) -> CloudSample:
+    return CloudSample(name, cloud.points, cloud.colors, cloud.labels, categories)
+
+
+def load_sample(scene_dir: Path, fusion: FusionConfig | None = None) -> CloudSample:
+    """Fuse one scene of our layout and attach its instance categories."""
+    scene = load_scene(scene_dir)
+    if scene.objects is None:
+        raise ClutterShapeError(f"{scene_dir}: no scene_objects.json, so no categories to train on")
+    cloud = fuse_scene(scene, fusion)
+    categories = {obj.inst_id: category_id(obj.category) for obj in scene.objects}
+    return sample_from_cloud(scene.name, cloud, categories)
+
+
+def load_samples(scene_dirs: list[Path], fusion: FusionConfig | None = None, threads: int = 2) -> list[CloudSample]:
+    """Fuse many scenes (image decoding runs outside the GIL, so threads help)."""
+    with ThreadPoolExecutor(max_workers=threads) as pool:
+        return list(pool.map(lambda d: load_sample(d, fusion), scene_dirs))

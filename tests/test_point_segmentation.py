@@ -1,0 +1,179 @@
+"""The point method end to end on real scenes: segment, evaluate, train, resume."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from clutter_shape.cli.main import main
+from clutter_shape.dataset import layout
+from clutter_shape.dataset.files import save_png
+from clutter_shape.dataset.predictions import Segmentation, load_segmentation, save_segmentation
+from clutter_shape.dataset.reader import load_scene
+from clutter_shape.geometry.pointcloud import fuse_scene
+from clutter_shape.objects.categories import CATEGORY_NAMES, category_id
+from clutter_shape.segmentation.config import PointNetConfig, PointSegConfig, RefineConfig, TrainConfig
+from clutter_shape.segmentation.model_io import load_model, save_model
+from clutter_shape.segmentation.pointnet import PointSegNet
+from clutter_shape.segmentation.train import train_point_segmentation
+from clutter_shape.sim.generate import generate_split
+
+SMALL = PointSegConfig(
+    network=PointNetConfig(channels=(16, 32, 48, 64), embedding=16), refine=RefineConfig(width=32, epochs=2)
+)
+
+
+@pytest.fixture(scope="module")
+def untrained_model(tmp_path_factory):
+    """A real network with initial weights: enough to exercise every code path."""
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("model") / "untrained.pt"
+    save_model(path, PointSegNet(SMALL.network, len(CATEGORY_NAMES)), SMALL, {"note": "untrained"})
+    return path
+
+
+def test_segment_writes_the_spec_file(capsys, ten_object_scene, untrained_model, tmp_path):
+    out = tmp_path / "pred"
+    assert (
+        main(
+            ["segment", str(ten_object_scene), "--method", "point", "--out", str(out), "--model", str(untrained_model)]
+        )
+        == 0
+    )
+    segmentation = load_segmentation(out)
+    cloud = fuse_scene(load_scene(ten_object_scene))
+    assert np.array_equal(segmentation.points, cloud.points)
+    m = len(segmentation.instance_category)
+    assert segmentation.instance.min() >= -1 and segmentation.instance.max() < max(m, 1)
+    assert np.all((segmentation.instance_score >= 0) & (segmentation.instance_score <= 1))
+    assert segmentation.category.min() >= 0 and segmentation.category.max() < len(CATEGORY_NAMES)
+
+
+def table_only_scene(source, target):
+    """A copy of a scene whose depth shows the bare table (no objects at all)."""
+    shutil.copytree(source, target)
+    scene = load_scene(target)
+    for view in scene.views:
+        rays = view.camera.pixel_rays().reshape(-1, 3) @ view.camera.R_w2c  # world directions (z = 1 in camera)
+        origin = view.camera.position
+        t = -origin[2] / rays[:, 2]  # ray parameter to reach z = 0
+        depth = np.where(t > 0, t, 0.0).reshape(view.camera.height, view.camera.width)
+        save_png(layout.depth_path(target, view.view_id), np.rint(depth * 1e4).astype(np.uint16))
+    return target
+
+
+def test_a_scene_without_objects_gives_zero_instances(ten_object_scene, untrained_model, tmp_path):
+    empty = table_only_scene(ten_object_scene, tmp_path / "000000")
+    assert len(fuse_scene(load_scene(empty), with_labels=False)) < 50
+    out = tmp_path / "pred"
+    assert main(["segment", str(empty), "--method", "point", "--out", str(out), "--model", str(untrained_model)]) == 0
+    assert len(load_segmentation(out).instance_category) == 0
+
+
+def test_missing_or_corrupt_model_is_a_one_line_error(capsys, ten_object_scene, tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a model")
+    for model, fragment in ((bad, "cannot read model file"), (tmp_path / "none.pt", "model file not found")):
+        code = main(
+            ["segment", str(ten_object_scene), "--method", "point", "--out", str(tmp_path / "p"), "--model", str(model)]
+        )
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and len(err) == 1 and fragment in err[0]
+    assert not (tmp_path / "p").exists()
+
+
+def ground_truth_prediction(scene_dir, pred_dir, shuffle_scores=False):
+    scene = load_scene(scene_dir)
+    cloud = fuse_scene(scene)
+    ids = sorted({o.inst_id for o in scene.objects})
+    categories = np.array([category_id(o.category) for o in sorted(scene.objects, key=lambda o: o.inst_id)])
+    save_segmentation(
+        pred_dir,
+        Segmentation(
+            points=cloud.points,
+            instance=cloud.labels,
+            category=np.where(cloud.labels >= 0, categories[np.maximum(cloud.labels, 0)], -1),
+            instance_category=categories,
+            instance_score=np.linspace(1.0, 0.5, len(ids)),
+        ),
+    )
+
+
+def test_evaluate_scores_the_ground_truth_at_100(capsys, ten_object_dataset, tmp_path):
+    split = ten_object_dataset / "test"
+    for scene in sorted(split.iterdir()):
+        ground_truth_prediction(scene, tmp_path / "oracle" / "test" / scene.name)
+    report = tmp_path / "report.json"
+    code = main(["evaluate", str(split), "--pred", str(tmp_path / "oracle"), "--json", str(report), "--quiet"])
+    out = capsys.readouterr().out
+    assert code == 0
+    assert "| oracle | 100.00 | 100.00 | 100.00 |" in out
+    figures = json.loads(report.read_text())["segmentation"]["oracle"]["test"]
+    assert figures["mAP"] == 1.0 and figures["column"] == "Normal"
+
+
+def test_evaluate_needs_every_prediction(capsys, ten_object_dataset, tmp_path):
+    (tmp_path / "empty").mkdir()
+    code = main(["evaluate", str(ten_object_dataset / "test"), "--pred", str(tmp_path / "empty"), "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "no prediction" in err[0]
+
+
+@pytest.fixture(scope="module")
+def tiny_dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("tiny") / "data"
+    generate_split(root, "train", scenes=2, objects=(5, 5), seed=21, progress=False)
+    generate_split(root, "val", scenes=1, objects=(5, 5), seed=22, progress=False)
+    return root
+
+
+def test_training_runs_validates_and_resumes(tiny_dataset, tmp_path):
+    config = TrainConfig(epochs=2, scenes_per_step=1, max_train_scenes=2, val_scenes=1)
+    first = train_point_segmentation(tiny_dataset, tmp_path / "a.pt", config, SMALL, progress=False)
+    assert [h["epoch"] for h in first["history"]] == [1, 2]
+    assert all(0.0 <= h["mAP"] <= 1.0 for h in first["history"])
+    assert first["history"][1]["total"] < first["history"][0]["total"] + 1.0
+    assert (tmp_path / "a.pt.checkpoint").is_file()
+    model = load_model(tmp_path / "a.pt")
+    network = model.network
+    assert model.config == SMALL and model.training["train_scenes"] == 2 and model.refiner is not None
+    # The same seed reproduces the weights; a rerun resumes from the last checkpoint.
+    second = train_point_segmentation(tiny_dataset, tmp_path / "b.pt", config, SMALL, progress=False)
+    again = load_model(tmp_path / "b.pt").network
+    for (name, a), (_, b) in zip(network.state_dict().items(), again.state_dict().items(), strict=True):
+        assert torch.allclose(a.float(), b.float(), atol=1e-5), name
+    assert second["history"] == first["history"]
+    resumed = train_point_segmentation(tiny_dataset, tmp_path / "a.pt", config, SMALL, progress=False)
+    assert resumed["history"] == first["history"]  # nothing left to train
+
+
+def test_the_shipped_model_loads_and_segments(ten_object_scene):
+    """The model `segment --method point` uses by default: backbone and refiner, trained
+    by `train segmentation` (README), finds the objects of a fresh 10-object scene."""
+    from clutter_shape.evaluation.segmentation_ap import SceneInstances, segmentation_ap
+    from clutter_shape.segmentation.model_io import SHIPPED_POINT_MODEL
+    from clutter_shape.segmentation.predict import PointSegmenter
+
+    model = load_model(SHIPPED_POINT_MODEL)
+    assert model.refiner is not None and model.training["train_scenes"] >= 100
+    assert SHIPPED_POINT_MODEL.stat().st_size < 5e6
+    scene = load_scene(ten_object_scene)
+    cloud = fuse_scene(scene)
+    found = PointSegmenter().segment(cloud)
+    result = segmentation_ap(
+        [
+            SceneInstances(
+                cloud.labels,
+                {o.inst_id: category_id(o.category) for o in scene.objects},
+                found.instance,
+                found.instance_category,
+                found.instance_score,
+            )
+        ],
+        CATEGORY_NAMES,
+    )
+    assert result.AP25 > 0.3  # a working model; the real figures come from `evaluate`
