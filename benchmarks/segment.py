@@ -31,6 +31,8 @@ def main() -> None:
 
     segmenter = PointSegmenter(args.model, args.device)
     dirs = scene_dirs(args.split)[: args.scenes + 1]
+    if len(dirs) < 2:
+        raise SystemExit(f"{args.split}: need at least 2 scenes (the first one only warms up)")
     rows = []
     for index, scene_dir in enumerate(dirs):
         start = time.perf_counter()

@@ -50,7 +50,9 @@ def test_segment_writes_the_spec_file(capsys, ten_object_scene, untrained_model,
     m = len(segmentation.instance_category)
     assert segmentation.instance.min() >= -1 and segmentation.instance.max() < max(m, 1)
     assert np.all((segmentation.instance_score >= 0) & (segmentation.instance_score <= 1))
-    assert segmentation.category.min() >= 0 and segmentation.category.max() < len(CATEGORY_NAMES)
+    inside = segmentation.instance >= 0
+    assert np.all(segmentation.category[~inside] == -1)
+    assert np.array_equal(segmentation.category[inside], segmentation.instance_category[segmentation.instance[inside]])
 
 
 def table_only_scene(source, target):
@@ -177,3 +179,51 @@ def test_the_shipped_model_loads_and_segments(ten_object_scene):
         CATEGORY_NAMES,
     )
     assert result.AP25 > 0.3  # a working model; the real figures come from `evaluate`
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "fragment"),
+    [
+        ("instance_score", lambda s: np.full_like(s, np.nan), "instance_score must lie in 0..1"),
+        ("instance_category", lambda c: c + 100, "instance_category must lie in"),
+        ("instance_category", lambda c: c.reshape(1, -1), "must be 1-D"),
+        ("instance", lambda i: i.astype(np.float32), "must hold integers"),
+        ("points", lambda p: p.reshape(-1), "points must be (n, 3)"),
+    ],
+)
+def test_evaluate_rejects_malformed_predictions(capsys, ten_object_dataset, tmp_path, field, value, fragment):
+    split = ten_object_dataset / "test"
+    scene = sorted(split.iterdir())[0]
+    pred = tmp_path / "bad" / scene.name
+    ground_truth_prediction(scene, pred)
+    data = dict(np.load(pred / "segmentation.npz"))
+    data[field] = value(data[field])
+    np.savez(pred / "segmentation.npz", **data)
+    code = main(["evaluate", str(split), "--pred", str(tmp_path / "bad"), "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and fragment in err[0], err
+
+
+def test_evaluate_keeps_splits_of_one_clutter_level_apart(capsys, ten_object_dataset, tmp_path):
+    copy = tmp_path / "data"
+    shutil.copytree(ten_object_dataset, copy)
+    shutil.copytree(copy / "test", copy / "test_again")
+    manifest = json.loads((copy / "dataset.json").read_text())
+    manifest["splits"]["test_again"] = manifest["splits"]["test"]
+    (copy / "dataset.json").write_text(json.dumps(manifest))
+    for split in ("test", "test_again"):
+        for scene in sorted((copy / split).iterdir()):
+            ground_truth_prediction(scene, tmp_path / "oracle" / split / scene.name)
+    assert (
+        main(["evaluate", str(copy / "test"), str(copy / "test_again"), "--pred", str(tmp_path / "oracle"), "--quiet"])
+        == 0
+    )
+    out = capsys.readouterr().out
+    assert "test mAP" in out and "test_again mAP" in out
+
+
+def test_unknown_device_is_a_one_line_error(capsys, ten_object_scene, untrained_model, tmp_path):
+    args = ["segment", str(ten_object_scene), "--method", "point", "--out", str(tmp_path / "p")]
+    code = main([*args, "--model", str(untrained_model), "--device", "gpu"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "--device" in err[0]

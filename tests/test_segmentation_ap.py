@@ -102,3 +102,15 @@ def test_iou_matrix_and_average_precision_by_hand():
     assert average_precision(np.array([]), 3) == 0.0
     with pytest.raises(ValueError):
         average_precision(np.array([1]), 0)
+
+
+def test_an_ignored_instance_never_takes_a_counted_match():
+    """A prediction overlapping a counted (200 points) and an ignored (45 points) box
+    matches the counted one even where the ignored one has the higher IoU."""
+    gt = np.concatenate([np.zeros(200, int), np.ones(45, int), np.full(100, -1)])
+    pred = np.concatenate(
+        [np.r_[np.zeros(66, int), np.full(134, -1)], np.zeros(45, int), np.zeros(15, int), np.full(85, -1)]
+    )
+    s = scene(gt, {0: 0, 1: 0}, pred, [0], [0.9])
+    result = segmentation_ap([s], NAMES, SegmentationAPConfig(thresholds=(0.3,)))
+    assert result.AP25 == 1.0

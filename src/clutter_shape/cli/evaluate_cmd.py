@@ -43,6 +43,8 @@ def run(args: argparse.Namespace) -> int:
         for split in args.splits:
             result = evaluate_segmentation_split(split, root, progress=not args.quiet)
             column = clutter_level(split)
+            if list(map(clutter_level, args.splits)).count(column) > 1:
+                column = split.name  # two splits of one clutter level keep their own columns
             table.setdefault(name, {})[column] = {"mAP": result.mAP, "AP25": result.AP25, "AP50": result.AP50}
             details.setdefault(name, {})[split.name] = {"column": column, **result.to_json()}
     print("Table II: instance segmentation of the fused cloud (%)\n")

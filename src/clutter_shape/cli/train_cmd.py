@@ -19,7 +19,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("task", choices=("segmentation",), help="what to train")
     parser.add_argument("dataset", type=Path, help="dataset folder with train and val splits")
-    parser.add_argument("--method", choices=("point",), default="point", help="segmentation method (default point)")
+    parser.add_argument(
+        "--method", choices=("point",), default="point", help="segmentation method (point, the only one so far)"
+    )
     parser.add_argument("--out", type=Path, required=True, help="model file to write (.pt)")
     defaults = TrainConfig()
     parser.add_argument("--epochs", type=int, default=defaults.epochs, help=f"default {defaults.epochs}")

@@ -26,16 +26,42 @@ class Segmentation:
     instance_score: np.ndarray
     """(m,) float32 in 0..1, used to rank instances."""
 
-    def validate(self, where: str) -> None:
-        n, m = len(self.points), len(self.instance_category)
+    def validate(self, where: str, num_categories: int | None = None) -> None:
+        """Raise ClutterShapeError naming the first field that breaks the spec."""
+        arrays = {
+            "points": self.points,
+            "instance": self.instance,
+            "category": self.category,
+            "instance_category": self.instance_category,
+            "instance_score": self.instance_score,
+        }
+        for name, array in arrays.items():
+            if not isinstance(array, np.ndarray):
+                raise ClutterShapeError(f"{where}: {name} must be an array")
         if self.points.ndim != 2 or self.points.shape[1] != 3:
             raise ClutterShapeError(f"{where}: points must be (n, 3), got {self.points.shape}")
+        for name in ("instance", "category", "instance_category"):
+            if not np.issubdtype(arrays[name].dtype, np.integer):
+                raise ClutterShapeError(f"{where}: {name} must hold integers, got {arrays[name].dtype}")
+        if self.instance_category.ndim != 1 or self.instance_score.ndim != 1:
+            raise ClutterShapeError(f"{where}: instance_category and instance_score must be 1-D")
+        n, m = len(self.points), len(self.instance_category)
         if self.instance.shape != (n,) or self.category.shape != (n,):
             raise ClutterShapeError(f"{where}: instance and category need one value per point")
         if self.instance_score.shape != (m,):
             raise ClutterShapeError(f"{where}: instance_score needs one value per instance")
+        if m and not (
+            np.all(np.isfinite(self.instance_score)) and np.all((self.instance_score >= 0) & (self.instance_score <= 1))
+        ):
+            raise ClutterShapeError(f"{where}: instance_score must lie in 0..1")
         if n and (self.instance.min() < -1 or self.instance.max() >= m):
             raise ClutterShapeError(f"{where}: instance indices must lie in -1..{m - 1}")
+        if (
+            num_categories is not None
+            and m
+            and (self.instance_category.min() < 0 or self.instance_category.max() >= num_categories)
+        ):
+            raise ClutterShapeError(f"{where}: instance_category must lie in 0..{num_categories - 1}")
 
 
 def save_segmentation(pred_dir: Path, segmentation: Segmentation) -> Path:
@@ -58,20 +84,26 @@ def save_segmentation(pred_dir: Path, segmentation: Segmentation) -> Path:
     return path
 
 
-def load_segmentation(pred_dir: Path) -> Segmentation:
+def load_segmentation(pred_dir: Path, num_categories: int | None = None) -> Segmentation:
+    """Read and check ``pred_dir/segmentation.npz`` (category ids too, given ``num_categories``)."""
     path = Path(pred_dir) / SEGMENTATION
     data = load_npz(path)
     missing = [k for k in ("points", "instance", "category", "instance_category", "instance_score") if k not in data]
     if missing:
         raise ClutterShapeError(f"{path}: missing {', '.join(missing)}")
-    segmentation = Segmentation(
-        points=data["points"].astype(np.float32).reshape(-1, 3)
-        if data["points"].size
-        else np.zeros((0, 3), np.float32),
-        instance=data["instance"].astype(np.int64),
-        category=data["category"].astype(np.int64),
-        instance_category=data["instance_category"].astype(np.int64),
-        instance_score=data["instance_score"].astype(np.float64),
+    points = data["points"]
+    raw = Segmentation(
+        points=points.reshape(0, 3) if points.size == 0 else points,
+        instance=data["instance"],
+        category=data["category"],
+        instance_category=data["instance_category"],
+        instance_score=data["instance_score"],
     )
-    segmentation.validate(str(path))
-    return segmentation
+    raw.validate(str(path), num_categories)
+    return Segmentation(
+        points=raw.points.astype(np.float32),
+        instance=raw.instance.astype(np.int64),
+        category=raw.category.astype(np.int64),
+        instance_category=raw.instance_category.astype(np.int64),
+        instance_score=raw.instance_score.astype(np.float64),
+    )

@@ -1,8 +1,9 @@
 """Instance-segmentation AP on the fused cloud (spec section 4, paper Table II).
 
-Per category, predictions of all scenes are ranked by score and matched one-to-one,
-greedily, to unmatched ground-truth instances of the same category and scene at point
-IoU >= t (each prediction takes the candidate of highest IoU). AP is the area under the
+Per category, predictions of all scenes are ranked by score (ties: scene, then
+prediction order) and matched one-to-one, greedily, to unmatched ground-truth instances
+of the same category and scene at point IoU >= t (each prediction takes the candidate of
+highest IoU, counted instances before ignored ones, as COCO does). AP is the area under the
 precision/recall curve with the precision envelope, over all recall points. Ground-truth
 instances with fewer than ``min_gt_points`` points are ignored, and so is any prediction
 matched to one. mAP averages over t in {0.50, 0.55, ..., 0.95} and over the categories
@@ -121,6 +122,9 @@ def category_ap(prepared: list[_Prepared], category: int, threshold: float, min_
         if not np.any(candidates):
             tp.append(0)
             continue
+        valid = candidates & (p.gt_size >= min_gt_points)
+        if np.any(valid):  # an ignored instance never takes a match from a counted one
+            candidates = valid
         best = int(np.argmax(np.where(candidates, p.iou[m], -1.0)))
         matched[s][best] = True
         if p.gt_size[best] < min_gt_points:

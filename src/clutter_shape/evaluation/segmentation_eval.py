@@ -45,7 +45,7 @@ def scene_instances(scene_dir: Path, pred_dir: Path, fusion: FusionConfig) -> Sc
     if scene.objects is None:
         raise ClutterShapeError(f"{scene_dir}: no scene_objects.json, so no ground-truth categories")
     cloud = fuse_scene(scene, fusion)
-    prediction = load_segmentation(pred_dir)
+    prediction = load_segmentation(pred_dir, len(CATEGORY_NAMES))
     return SceneInstances(
         gt_instance=cloud.labels,
         gt_category={obj.inst_id: category_id(obj.category) for obj in scene.objects},
@@ -59,6 +59,8 @@ def find_prediction_dirs(split_dir: Path, pred_root: Path) -> list[tuple[Path, P
     """(scene, prediction folder) pairs: ``pred_root/<split>/<scene>`` or ``pred_root/<scene>``."""
     scenes = scene_dirs(split_dir)
     base = pred_root / split_dir.name if (pred_root / split_dir.name).is_dir() else pred_root
+    if not scenes:
+        raise ClutterShapeError(f"{split_dir} holds no scenes")
     pairs = [(scene, base / scene.name) for scene in scenes]
     missing = [p for _, p in pairs if not p.is_dir()]
     if missing:
@@ -81,4 +83,7 @@ def evaluate_segmentation_split(
         scene_instances(scene, pred, fusion)
         for scene, pred in tqdm(pairs, desc=f"evaluate {split_dir.name}", unit="scene", disable=not progress)
     ]
-    return segmentation_ap(scenes, CATEGORY_NAMES, config)
+    result = segmentation_ap(scenes, CATEGORY_NAMES, config)
+    if not result.per_category:
+        raise ClutterShapeError(f"{split_dir}: no ground-truth instance is large enough to score")
+    return result

@@ -1,7 +1,8 @@
 """The voxel hierarchy and kNN graphs the point network runs on (numpy + cKDTree).
 
-Built once per cloud; rotations about z, flips and shifts leave it unchanged, so
-training augments the coordinates without rebuilding it.
+Built once per cloud. Training rotates and mirrors the coordinates of every level but
+keeps the graphs: voxel pooling is axis-aligned, so this is not the hierarchy a rebuild
+would give, but it is a valid one (neighbours stay neighbours) and costs nothing.
 """
 
 from __future__ import annotations

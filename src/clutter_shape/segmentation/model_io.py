@@ -1,6 +1,7 @@
 """Model files: one torch file with the weights, the configuration and the category list.
 
-Loaded with ``torch.load(weights_only=True)``: a model file cannot run code.
+Model files load with ``torch.load(weights_only=True)``, so a model file cannot run code.
+(Training checkpoints hold optimizer state and are the user's own files: they load fully.)
 """
 
 from __future__ import annotations
@@ -56,8 +57,21 @@ def save_model(
         handle.write(buffer.getvalue())
 
 
+def check_device(device: str) -> None:
+    """Raise ClutterShapeError unless torch can use ``device`` ("cpu", "cuda", "cuda:1", ...)."""
+    try:
+        parsed = torch.device(device)
+    except RuntimeError:
+        raise ClutterShapeError(f"--device {device!r}: expected cpu, cuda or cuda:N") from None
+    if parsed.type == "cuda" and not torch.cuda.is_available():
+        raise ClutterShapeError(f"--device {device}: torch sees no CUDA device (torch {torch.__version__})")
+    if parsed.type not in ("cpu", "cuda"):
+        raise ClutterShapeError(f"--device {device!r}: expected cpu, cuda or cuda:N")
+
+
 def load_model(path: Path, device: str = "cpu") -> PointModel:
     """The networks of a model file, in eval mode on ``device``."""
+    check_device(device)
     path = Path(path)
     if not path.is_file():
         raise ClutterShapeError(f"model file not found: {path}")

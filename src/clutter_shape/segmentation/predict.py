@@ -88,7 +88,8 @@ class PointSegmenter:
         """The spec's segmentation of a fused cloud."""
         outputs = self.outputs(cloud.points, cloud.colors)
         found = self.instances(cloud.points, outputs)
-        category = outputs.probabilities.argmax(axis=1).astype(np.int32) if len(cloud) else np.zeros(0, np.int32)
+        # A point's category is its instance's (as refined), -1 outside every instance.
+        category = np.where(found.instance >= 0, found.category[np.maximum(found.instance, 0)], -1).astype(np.int32)
         return Segmentation(
             points=cloud.points,
             instance=found.instance,

@@ -80,11 +80,7 @@ class ProposalExamples:
             base = len(self.instances)
             index = {i: base + n for n, i in enumerate(ids)}
             for i in ids:
-                touching = [
-                    index[j]
-                    for j in ids
-                    if j != i and np.isfinite(trees[j].query(clouds[i], distance_upper_bound=0.006)[0]).any()
-                ]
+                touching = [index[j] for j in ids if j != i and _touch(trees[j], clouds[i])]
                 self.instances.append((clouds[i], sample.instance_category[i], touching))
 
     def __len__(self) -> int:

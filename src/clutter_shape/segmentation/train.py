@@ -22,7 +22,7 @@ from clutter_shape.evaluation.segmentation_ap import SceneInstances, segmentatio
 from clutter_shape.objects.categories import CATEGORY_NAMES
 from clutter_shape.segmentation.config import PointSegConfig, TrainConfig
 from clutter_shape.segmentation.hierarchy import Hierarchy, build_hierarchy, concatenate
-from clutter_shape.segmentation.model_io import save_model
+from clutter_shape.segmentation.model_io import check_device, save_model
 from clutter_shape.segmentation.pointnet import PointSegNet, estimate_normals, hierarchy_tensors, input_features
 from clutter_shape.segmentation.predict import instances_from_outputs
 from clutter_shape.segmentation.refine import ProposalExamples, ProposalNet, train_refiner
@@ -153,8 +153,7 @@ def train_point_segmentation(
 
 def _train(dataset: Path, out: Path, train: TrainConfig, config: PointSegConfig, progress: bool) -> dict:
     device = train.device
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise ClutterShapeError(f"--device {device}: torch sees no CUDA device (torch {torch.__version__})")
+    check_device(device)
     for split in ("train", "val"):
         if not (dataset / split).is_dir():
             raise ClutterShapeError(
@@ -182,10 +181,12 @@ def _train(dataset: Path, out: Path, train: TrainConfig, config: PointSegConfig,
     checkpoint = out.with_name(out.name + ".checkpoint")
     history: list[dict] = []
     first_epoch = 0
-    refiner = None
     state: dict = {}
     if checkpoint.is_file():
-        state = torch.load(checkpoint, map_location=device, weights_only=False)
+        try:  # on the CPU first: the RNG state must stay a CPU tensor
+            state = torch.load(checkpoint, map_location="cpu", weights_only=False)
+        except Exception as exc:  # torch raises many kinds for damaged files
+            raise ClutterShapeError(f"cannot read checkpoint {checkpoint} (delete it to start afresh): {exc}") from None
         if not _same_run(state.get("settings", {}), settings):
             raise ClutterShapeError(f"{checkpoint} belongs to a run with other settings; delete it to start afresh")
         network.load_state_dict(state["network"])
