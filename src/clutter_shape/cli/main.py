@@ -23,7 +23,11 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="clutter-shape", description=__doc__.splitlines()[0])
+    parser = _Parser(
+        prog="clutter-shape",
+        description="Simulate cluttered RGB-D scenes, segment them and score the results. "
+        "Run clutter-shape COMMAND --help for the options of a command.",
+    )
     parser.add_argument("--version", action="version", version=f"clutter-shape {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for command in COMMANDS:
