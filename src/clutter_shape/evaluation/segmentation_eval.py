@@ -9,7 +9,7 @@ from scipy.spatial import cKDTree
 from tqdm import tqdm
 
 from clutter_shape.dataset.predictions import Segmentation, load_segmentation
-from clutter_shape.dataset.reader import load_scene, scene_dirs
+from clutter_shape.dataset.reader import scene_dirs
 from clutter_shape.errors import ClutterShapeError
 from clutter_shape.evaluation.segmentation_ap import (
     SceneInstances,
@@ -17,39 +17,37 @@ from clutter_shape.evaluation.segmentation_ap import (
     SegmentationAPConfig,
     segmentation_ap,
 )
-from clutter_shape.geometry.pointcloud import FusedCloud, FusionConfig, fuse_scene
-from clutter_shape.objects.categories import CATEGORY_NAMES, category_id
+from clutter_shape.geometry.pointcloud import FusionConfig
+from clutter_shape.objects.categories import CATEGORY_NAMES
+from clutter_shape.segmentation.samples import load_sample
 
 
-def predictions_on_cloud(cloud: FusedCloud, prediction: Segmentation, voxel_size: float) -> np.ndarray:
-    """The predicted instance of every ground-truth cloud point.
+def predictions_on_cloud(points: np.ndarray, prediction: Segmentation, voxel_size: float) -> np.ndarray:
+    """The predicted instance of every ground-truth cloud point ((n, 3) ``points``).
 
     When the method used the standard fused cloud, its points are the ground truth's and
     are taken as they are; otherwise each ground-truth point takes the instance of the
     nearest predicted point within one voxel (-1 beyond), so every method is scored on
     the same points.
     """
-    if prediction.points.shape == cloud.points.shape and np.allclose(prediction.points, cloud.points, atol=1e-6):
+    if prediction.points.shape == points.shape and np.allclose(prediction.points, points, atol=1e-6):
         return prediction.instance
-    if len(prediction.points) == 0 or len(cloud) == 0:
-        return np.full(len(cloud), -1, dtype=np.int64)
-    distance, index = cKDTree(prediction.points).query(cloud.points, distance_upper_bound=voxel_size)
+    if len(prediction.points) == 0 or len(points) == 0:
+        return np.full(len(points), -1, dtype=np.int64)
+    distance, index = cKDTree(prediction.points).query(points, distance_upper_bound=voxel_size)
     found = np.isfinite(distance)
-    out = np.full(len(cloud), -1, dtype=np.int64)
+    out = np.full(len(points), -1, dtype=np.int64)
     out[found] = prediction.instance[index[found]]
     return out
 
 
 def scene_instances(scene_dir: Path, pred_dir: Path, fusion: FusionConfig) -> SceneInstances:
-    scene = load_scene(scene_dir)
-    if scene.objects is None:
-        raise ClutterShapeError(f"{scene_dir}: no scene_objects.json, so no ground-truth categories")
-    cloud = fuse_scene(scene, fusion)
+    truth = load_sample(scene_dir, fusion)  # the fused cloud with its instance categories
     prediction = load_segmentation(pred_dir, len(CATEGORY_NAMES))
     return SceneInstances(
-        gt_instance=cloud.labels,
-        gt_category={obj.inst_id: category_id(obj.category) for obj in scene.objects},
-        pred_instance=predictions_on_cloud(cloud, prediction, fusion.voxel_size),
+        gt_instance=truth.instance,
+        gt_category=truth.instance_category,
+        pred_instance=predictions_on_cloud(truth.points, prediction, fusion.voxel_size),
         pred_category=prediction.instance_category,
         pred_score=prediction.instance_score,
     )

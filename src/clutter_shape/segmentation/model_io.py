@@ -38,6 +38,15 @@ def _cpu_state(module: torch.nn.Module) -> dict:
     return {k: v.detach().cpu() for k, v in module.state_dict().items()}
 
 
+def save_torch(path: Path, payload: dict) -> None:
+    """``torch.save`` to ``path`` atomically (a killed run never leaves half a file)."""
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_write(path) as handle:
+        handle.write(buffer.getvalue())
+
+
 def save_model(
     path: Path, network: PointSegNet, config: PointSegConfig, training: dict, refiner: ProposalNet | None = None
 ) -> None:
@@ -50,11 +59,7 @@ def save_model(
         "refiner_state_dict": None if refiner is None else _cpu_state(refiner),
         "training": training,
     }
-    buffer = io.BytesIO()
-    torch.save(payload, buffer)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_write(path) as handle:
-        handle.write(buffer.getvalue())
+    save_torch(path, payload)
 
 
 def check_device(device: str) -> None:

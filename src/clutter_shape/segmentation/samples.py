@@ -55,10 +55,10 @@ def sample_from_cloud(name: str, cloud: FusedCloud, categories: dict[int, int]) 
 
 
 def load_sample(scene_dir: Path, fusion: FusionConfig | None = None) -> CloudSample:
-    """Fuse one scene of our layout and attach its instance categories."""
+    """Fuse one scene of our layout and attach its instance categories (training and evaluation)."""
     scene = load_scene(scene_dir)
     if scene.objects is None:
-        raise ClutterShapeError(f"{scene_dir}: no scene_objects.json, so no categories to train on")
+        raise ClutterShapeError(f"{scene_dir}: no scene_objects.json, so no ground-truth categories")
     cloud = fuse_scene(scene, fusion)
     categories = {obj.inst_id: category_id(obj.category) for obj in scene.objects}
     return sample_from_cloud(scene.name, cloud, categories)

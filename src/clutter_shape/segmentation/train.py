@@ -4,7 +4,6 @@ point-wise losses), validation mAP after every epoch, checkpoints and resume."""
 from __future__ import annotations
 
 import contextlib
-import io
 import time
 from collections.abc import Iterator
 from dataclasses import asdict
@@ -15,14 +14,13 @@ import torch
 from torch.nn import functional as F
 from tqdm import tqdm
 
-from clutter_shape.atomic_io import atomic_write
 from clutter_shape.dataset.reader import scene_dirs
 from clutter_shape.errors import ClutterShapeError
 from clutter_shape.evaluation.segmentation_ap import SceneInstances, segmentation_ap
 from clutter_shape.objects.categories import CATEGORY_NAMES
 from clutter_shape.segmentation.config import PointSegConfig, TrainConfig
 from clutter_shape.segmentation.hierarchy import Hierarchy, build_hierarchy, concatenate
-from clutter_shape.segmentation.model_io import check_device, save_model
+from clutter_shape.segmentation.model_io import check_device, save_model, save_torch
 from clutter_shape.segmentation.pointnet import PointSegNet, estimate_normals, hierarchy_tensors, input_features
 from clutter_shape.segmentation.predict import instances_from_outputs
 from clutter_shape.segmentation.refine import ProposalExamples, ProposalNet, train_refiner
@@ -116,13 +114,6 @@ def validation_ap(
     return {"mAP": result.mAP, "AP25": result.AP25, "AP50": result.AP50}
 
 
-def _save_checkpoint(path: Path, state: dict) -> None:
-    buffer = io.BytesIO()
-    torch.save(state, buffer)
-    with atomic_write(path) as handle:
-        handle.write(buffer.getvalue())
-
-
 @contextlib.contextmanager
 def _deterministic() -> Iterator[None]:
     """Scatter-style backward passes (neighbour gathers, max-pooling) otherwise add in a
@@ -207,7 +198,7 @@ def _train(dataset: Path, out: Path, train: TrainConfig, config: PointSegConfig,
         refiner = train_refiner(examples, len(CATEGORY_NAMES), config.refine, device, say)
         state = {**state, "refiner": refiner.state_dict()}
         if first_epoch:
-            _save_checkpoint(checkpoint, {**state, "settings": settings})
+            save_torch(checkpoint, {**state, "settings": settings})
     if "torch_rng" in state:
         torch.set_rng_state(state["torch_rng"])
     else:
@@ -243,7 +234,7 @@ def _train(dataset: Path, out: Path, train: TrainConfig, config: PointSegConfig,
             f"{record['offset']:.3f}) | val mAP {100 * metrics['mAP']:.1f} AP25 {100 * metrics['AP25']:.1f} "
             f"AP50 {100 * metrics['AP50']:.1f}"
         )
-        _save_checkpoint(
+        save_torch(
             checkpoint,
             {
                 "settings": settings,
