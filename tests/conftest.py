@@ -22,6 +22,15 @@ def ten_object_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Two 5-object training scenes and one validation scene: enough to run training."""
+    root = tmp_path_factory.mktemp("tiny") / "data"
+    generate_split(root, "train", scenes=2, objects=(5, 5), seed=21, progress=False)
+    generate_split(root, "val", scenes=1, objects=(5, 5), seed=22, progress=False)
+    return root
+
+
+@pytest.fixture(scope="session")
 def ten_object_scene(ten_object_dataset: Path) -> Path:
     return ten_object_dataset / "test" / "000000"
 

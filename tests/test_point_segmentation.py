@@ -20,7 +20,6 @@ from clutter_shape.segmentation.config import PointNetConfig, PointSegConfig, Re
 from clutter_shape.segmentation.model_io import load_model, save_model
 from clutter_shape.segmentation.pointnet import PointSegNet
 from clutter_shape.segmentation.train import train_point_segmentation
-from clutter_shape.sim.generate import generate_split
 
 SMALL = PointSegConfig(
     network=PointNetConfig(channels=(16, 32, 48, 64), embedding=16), refine=RefineConfig(width=32, epochs=2)
@@ -123,14 +122,6 @@ def test_evaluate_needs_every_prediction(capsys, ten_object_dataset, tmp_path):
     code = main(["evaluate", str(ten_object_dataset / "test"), "--pred", str(tmp_path / "empty"), "--quiet"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "no prediction" in err[0]
-
-
-@pytest.fixture(scope="module")
-def tiny_dataset(tmp_path_factory):
-    root = tmp_path_factory.mktemp("tiny") / "data"
-    generate_split(root, "train", scenes=2, objects=(5, 5), seed=21, progress=False)
-    generate_split(root, "val", scenes=1, objects=(5, 5), seed=22, progress=False)
-    return root
 
 
 def test_training_runs_validates_and_resumes(tiny_dataset, tmp_path):

@@ -8,17 +8,19 @@ from pathlib import Path
 
 from clutter_shape.atomic_io import atomic_write
 from clutter_shape.errors import ClutterShapeError
+from clutter_shape.evaluation.mask_ap import evaluate_view_masks, has_view_masks
 from clutter_shape.evaluation.segmentation_eval import evaluate_segmentation_split
-from clutter_shape.evaluation.tables import clutter_level, segmentation_table
+from clutter_shape.evaluation.shape_eval import evaluate_shape_split, has_estimates
+from clutter_shape.evaluation.tables import chamfer_table, clutter_level, segmentation_table
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
         "evaluate",
-        help="score predictions: the paper's Table II (segmentation AP)",
+        help="score predictions: the paper's Table II (segmentation AP) and Table I (chamfer distance)",
         description="Score the predictions under each --pred ROOT (one method each; scenes at "
         "ROOT/<split>/<scene> or, for one split, ROOT/<scene>) on the given splits. Prints Table II in "
-        "Markdown; --json writes every figure.",
+        "Markdown, and Table I where the predictions hold shape estimates (objects.json); --json writes every figure.",
     )
     parser.add_argument("splits", type=Path, nargs="+", help="DATASET/SPLIT folders")
     parser.add_argument("--pred", type=Path, action="append", required=True, help="prediction root (repeatable)")
@@ -36,7 +38,9 @@ def run(args: argparse.Namespace) -> int:
         if not split.is_dir():
             raise ClutterShapeError(f"split folder not found: {split}")
     table: dict[str, dict[str, dict]] = {}
-    details: dict[str, dict[str, dict]] = {}
+    chamfer: dict[str, dict[str, float]] = {}
+    views: dict[str, dict[str, dict]] = {}
+    details: dict[str, dict[str, dict]] = {"segmentation": {}, "shape": {}, "view_masks": {}}
     for name, root in zip(names, args.pred, strict=True):
         if not root.is_dir():
             raise ClutterShapeError(f"prediction folder not found: {root}")
@@ -46,11 +50,25 @@ def run(args: argparse.Namespace) -> int:
             if list(map(clutter_level, args.splits)).count(column) > 1:
                 column = split.name  # two splits of one clutter level keep their own columns
             table.setdefault(name, {})[column] = {"mAP": result.mAP, "AP25": result.AP25, "AP50": result.AP50}
-            details.setdefault(name, {})[split.name] = {"column": column, **result.to_json()}
+            details["segmentation"].setdefault(name, {})[split.name] = {"column": column, **result.to_json()}
+            if has_view_masks(split, root):
+                masks = evaluate_view_masks(split, root, progress=not args.quiet)
+                views.setdefault(name, {})[column] = {"mAP": masks.mAP, "AP25": masks.AP25, "AP50": masks.AP50}
+                details["view_masks"].setdefault(name, {})[split.name] = {"column": column, **masks.to_json()}
+            if has_estimates(root, split):
+                shape = evaluate_shape_split(split, root, progress=not args.quiet)
+                chamfer.setdefault(name, {})[column] = shape.mean
+                details["shape"].setdefault(name, {})[split.name] = {"column": column, **shape.to_json()}
     print("Table II: instance segmentation of the fused cloud (%)\n")
     print(segmentation_table(table))
+    if views:
+        print("\n2D instance masks of the views, COCO-style, for reference (%)\n")
+        print(segmentation_table(views))
+    if chamfer:
+        print("\nTable I: chamfer distance of the estimated shapes (mm^2, true positives at IoU >= 0.5)\n")
+        print(chamfer_table(chamfer))
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         with atomic_write(args.json) as handle:
-            handle.write((json.dumps({"segmentation": details}, indent=1, sort_keys=True) + "\n").encode())
+            handle.write((json.dumps(details, indent=1, sort_keys=True) + "\n").encode())
     return 0

@@ -11,10 +11,19 @@ import sys
 from collections.abc import Sequence
 
 from clutter_shape import __version__
-from clutter_shape.cli import evaluate_cmd, library_cmd, preview_cmd, segment_cmd, simulate_cmd, train_cmd
+from clutter_shape.cli import (
+    estimate_cmd,
+    evaluate_cmd,
+    library_cmd,
+    preview_cmd,
+    segment_cmd,
+    simulate_cmd,
+    templates_cmd,
+    train_cmd,
+)
 from clutter_shape.errors import ClutterShapeError
 
-COMMANDS = (simulate_cmd, segment_cmd, evaluate_cmd, train_cmd, preview_cmd, library_cmd)
+COMMANDS = (simulate_cmd, segment_cmd, estimate_cmd, evaluate_cmd, train_cmd, templates_cmd, preview_cmd, library_cmd)
 
 
 class _Parser(argparse.ArgumentParser):

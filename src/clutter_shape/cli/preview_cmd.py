@@ -15,13 +15,18 @@ from clutter_shape.viz.preview import preview_image
 def add_parser(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
         "preview",
-        help="picture of a scene: its views and its fused cloud by instance",
+        help="picture of a scene: its views and fused cloud, or its estimated shapes",
         description="Read SCENE (our layout or plain BOP), fuse its depth into one cloud and write a PNG "
         "with every view and the cloud coloured by ground-truth instance.",
     )
     parser.add_argument("scene", type=Path, help="scene folder, e.g. data/test/000000")
     parser.add_argument("--out", type=Path, required=True, help="PNG file to write")
     parser.add_argument("--tile-width", type=int, default=400, help="width of each tile in pixels (default 400)")
+    parser.add_argument(
+        "--pred",
+        type=Path,
+        help="prediction folder with objects.json: draw the observed cloud, estimated and true shapes instead",
+    )
     parser.set_defaults(run=run)
 
 
@@ -34,7 +39,15 @@ def run(args: argparse.Namespace) -> int:
         raise ClutterShapeError(f"--out {args.out} is a folder; name a .png file")
     scene = load_scene(args.scene)
     cloud = fuse_scene(scene)
-    image = preview_image(scene, cloud, args.tile_width)
+    if args.pred is not None:
+        from clutter_shape.dataset.shape_predictions import load_estimates
+        from clutter_shape.viz.preview import shapes_image
+
+        if scene.objects is None:
+            raise ClutterShapeError(f"{args.scene}: --pred needs scene_objects.json for the true shapes")
+        image = shapes_image(scene, cloud, load_estimates(args.pred), args.tile_width)
+    else:
+        image = preview_image(scene, cloud, args.tile_width)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_write(args.out) as handle:
         image.save(handle, format="PNG")

@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from pathlib import Path
 
 from tqdm import tqdm
 
 from clutter_shape.dataset import layout
-from clutter_shape.dataset.predictions import SEGMENTATION, save_segmentation
-from clutter_shape.dataset.reader import load_scene, scene_dirs
+from clutter_shape.dataset.predictions import SEGMENTATION, Segmentation, save_segmentation, save_view_masks
+from clutter_shape.dataset.reader import SceneData, load_scene, scene_dirs
 from clutter_shape.errors import ClutterShapeError
-from clutter_shape.geometry.pointcloud import fuse_scene
+from clutter_shape.geometry.pointcloud import FusedCloud, fuse_scene
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -22,7 +23,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "PRED/<scene>/, skipping scenes already done.",
     )
     parser.add_argument("scene", type=Path, help="scene folder, or a split folder of scenes")
-    parser.add_argument("--method", choices=("point",), required=True, help="segmentation method")
+    parser.add_argument(
+        "--method",
+        choices=("point", "rgb"),
+        required=True,
+        help="point: the point-cloud network; rgb: per-view 2D masks projected and merged",
+    )
     parser.add_argument("--out", type=Path, required=True, help="prediction folder")
     parser.add_argument("--model", type=Path, help="model file (default: the shipped model of the method)")
     parser.add_argument("--device", default="cpu")
@@ -30,8 +36,29 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.set_defaults(run=run)
 
 
-def run(args: argparse.Namespace) -> int:
+def _segmenter(method: str, model: Path | None, device: str) -> Callable[[SceneData, FusedCloud, Path], Segmentation]:
+    """The method's segmentation of a scene and its fused cloud; an image method also writes
+    its per-view masks into the prediction folder."""
+    if method == "rgb":
+        from clutter_shape.segmentation.rgb.detect import mask_set
+        from clutter_shape.segmentation.rgb.predict import RGBSegmenter
+
+        rgb = RGBSegmenter(model, device)
+
+        def segment_rgb(scene: SceneData, cloud: FusedCloud, pred_dir: Path) -> Segmentation:
+            masks = rgb.view_masks(scene)
+            segmentation = rgb.segment(scene, cloud.points, masks)
+            save_view_masks(pred_dir, mask_set(masks))
+            return segmentation
+
+        return segment_rgb
     from clutter_shape.segmentation.predict import PointSegmenter
+
+    point = PointSegmenter(model, device)
+    return lambda scene, cloud, pred_dir: point.segment(cloud)
+
+
+def run(args: argparse.Namespace) -> int:
 
     if (args.scene / layout.SCENE_CAMERA).is_file():
         jobs = [(args.scene, args.out)]
@@ -42,10 +69,10 @@ def run(args: argparse.Namespace) -> int:
         jobs = [(s, p) for s, p in jobs if not (p / SEGMENTATION).is_file()]
     else:
         raise ClutterShapeError(f"scene folder not found: {args.scene}")
-    segmenter = PointSegmenter(args.model, args.device)
+    segment = _segmenter(args.method, args.model, args.device)
     for scene_dir, pred_dir in tqdm(jobs, desc="segment", unit="scene", disable=args.quiet or len(jobs) < 2):
         scene = load_scene(scene_dir)
-        segmentation = segmenter.segment(fuse_scene(scene, with_labels=False))
+        segmentation = segment(scene, fuse_scene(scene, with_labels=False), pred_dir)
         save_segmentation(pred_dir, segmentation)
         if len(jobs) == 1:
             found = len(segmentation.instance_category)

@@ -1,58 +1,114 @@
-"""``clutter-shape train segmentation``: train a segmentation model."""
+"""``clutter-shape train segmentation|shape``: train a segmentation or shape model."""
 
 from __future__ import annotations
 
 import argparse
 from dataclasses import replace
 from pathlib import Path
+from typing import TypeVar
 
 from clutter_shape.errors import ClutterShapeError
 from clutter_shape.segmentation.config import TrainConfig
+from clutter_shape.segmentation.rgb.config import ImageTrainConfig
+from clutter_shape.shape.config import ShapeTrainConfig
+
+Config = TypeVar("Config", TrainConfig, ShapeTrainConfig, ImageTrainConfig)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
         "train",
-        help="train a model on a simulated dataset",
-        description="Train on DATASET/train, validate (mAP) on DATASET/val after every epoch, write MODEL. "
+        help="train a segmentation or shape model on a simulated dataset",
+        description="Train on DATASET/train, validate on DATASET/val after every epoch (segmentation: mAP; "
+        "shape: chamfer distance), write MODEL. "
         "A checkpoint beside MODEL is written every epoch; rerunning the same command resumes from it.",
     )
-    parser.add_argument("task", choices=("segmentation",), help="what to train")
+    parser.add_argument("task", choices=("segmentation", "shape"), help="what to train")
     parser.add_argument("dataset", type=Path, help="dataset folder with train and val splits")
     parser.add_argument(
-        "--method", choices=("point",), default="point", help="segmentation method (point, the only one so far)"
+        "--method", choices=("point", "rgb"), default="point", help="segmentation method (default point)"
     )
     parser.add_argument("--out", type=Path, required=True, help="model file to write (.pt)")
-    defaults = TrainConfig()
-    parser.add_argument("--epochs", type=int, default=defaults.epochs, help=f"default {defaults.epochs}")
-    parser.add_argument("--scenes", type=int, default=defaults.max_train_scenes, help="training scenes used at most")
-    parser.add_argument("--val-scenes", type=int, default=defaults.val_scenes, help="validation scenes scored")
-    parser.add_argument("--seed", type=int, default=defaults.seed)
-    parser.add_argument("--device", default=defaults.device, help="cpu (default), cuda, cuda:1, ...")
+    configs = (TrainConfig(), ImageTrainConfig(), ShapeTrainConfig())
+
+    def defaults(name: str) -> str:
+        point, rgb, shape = (getattr(c, name) for c in configs)
+        return f"default {point} (segmentation, point) / {rgb} (segmentation, rgb) / {shape} (shape)"
+
+    parser.add_argument("--epochs", type=int, help=defaults("epochs"))
+    parser.add_argument("--scenes", type=int, help="training scenes used at most, " + defaults("max_train_scenes"))
+    parser.add_argument("--val-scenes", type=int, help="validation scenes, " + defaults("val_scenes"))
+    parser.add_argument("--seed", type=int, help=defaults("seed"))
+    parser.add_argument("--device", default="cpu", help="cpu (default), cuda, cuda:1, ...")
+    parser.add_argument("--templates", type=Path, help="shape: template folder (default: the shipped templates)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.set_defaults(run=run)
 
 
-def run(args: argparse.Namespace) -> int:
-    from clutter_shape.segmentation.train import train_point_segmentation
+def _with_options(config: Config, args: argparse.Namespace) -> Config:
+    """The task's defaults, with the options given on the command line."""
+    given = {
+        "epochs": args.epochs,
+        "max_train_scenes": args.scenes,
+        "val_scenes": args.val_scenes,
+        "seed": args.seed,
+        "device": args.device,
+    }
+    return replace(config, **{k: v for k, v in given.items() if v is not None})
 
+
+def run(args: argparse.Namespace) -> int:
     for name in ("epochs", "scenes", "val_scenes"):
-        if getattr(args, name) < 1:
+        if getattr(args, name) is not None and getattr(args, name) < 1:
             raise ClutterShapeError(f"--{name.replace('_', '-')} must be at least 1")
+    if args.seed is not None and args.seed < 0:
+        raise ClutterShapeError(f"--seed must be 0 or more, got {args.seed}")
     if not args.dataset.is_dir():
         raise ClutterShapeError(f"dataset folder not found: {args.dataset}")
-    config = replace(
-        TrainConfig(),
-        epochs=args.epochs,
-        max_train_scenes=args.scenes,
-        val_scenes=args.val_scenes,
-        seed=args.seed,
-        device=args.device,
+    if args.task == "shape":
+        return _train_shape(args)
+    if args.method == "rgb":
+        return _train_rgb(args)
+    from clutter_shape.segmentation.train import train_point_segmentation
+
+    training = train_point_segmentation(
+        args.dataset, args.out, _with_options(TrainConfig(), args), progress=not args.quiet
     )
-    training = train_point_segmentation(args.dataset, args.out, config, progress=not args.quiet)
     final = training["final_val"]
     print(
         f"{args.out}: {training['train_scenes']} scenes, {len(training['history'])} epochs in "
         f"{training['seconds'] / 60:.1f} min; val mAP {100 * final['mAP']:.1f}, AP50 {100 * final['AP50']:.1f}"
+    )
+    return 0
+
+
+def _train_shape(args: argparse.Namespace) -> int:
+    from clutter_shape.shape.templates import load_templates
+    from clutter_shape.shape.train import train_shape
+
+    templates = load_templates(args.templates)
+    config = _with_options(ShapeTrainConfig(), args)
+    training = train_shape(args.dataset, args.out, config, templates=templates, progress=not args.quiet)
+    final = training["final_val_cd_mm2"]
+    print(
+        f"{args.out}: {training['train_instances']} instances of {training['train_scenes']} scenes, "
+        f"{len(training['history'])} epochs in {training['seconds'] / 60:.1f} min; val CD (mm^2) "
+        + ", ".join(f"{mode} {value:.1f}" for mode, value in final.items())
+    )
+    return 0
+
+
+def _train_rgb(args: argparse.Namespace) -> int:
+    from clutter_shape.segmentation.rgb.train import train_rgb_segmentation
+
+    training = train_rgb_segmentation(
+        args.dataset, args.out, _with_options(ImageTrainConfig(), args), progress=not args.quiet
+    )
+    final = training["final_val"]
+    print(
+        f"{args.out}: {training['train_views']} views of {training['train_scenes']} scenes, "
+        f"{len(training['history'])} epochs in {training['seconds'] / 60:.1f} min; "
+        f"h = {training['chamfer_threshold']:g} m^2; "
+        f"val mAP {100 * final['mAP']:.1f}, AP50 {100 * final['AP50']:.1f} (2D mask mAP {100 * final['mask_mAP']:.1f})"
     )
     return 0

@@ -40,6 +40,8 @@ class Segmentation:
                 raise ClutterShapeError(f"{where}: {name} must be an array")
         if self.points.ndim != 2 or self.points.shape[1] != 3:
             raise ClutterShapeError(f"{where}: points must be (n, 3), got {self.points.shape}")
+        if not np.all(np.isfinite(self.points)):
+            raise ClutterShapeError(f"{where}: points must be finite")
         for name in ("instance", "category", "instance_category"):
             if not np.issubdtype(arrays[name].dtype, np.integer):
                 raise ClutterShapeError(f"{where}: {name} must hold integers, got {arrays[name].dtype}")
@@ -107,3 +109,52 @@ def load_segmentation(pred_dir: Path, num_categories: int | None = None) -> Segm
         instance_category=raw.instance_category.astype(np.int64),
         instance_score=raw.instance_score.astype(np.float64),
     )
+
+
+VIEW_MASKS = "view_masks.npz"
+"""Beyond the spec: the 2D instances of every view an image method found (``segment --method rgb``)."""
+
+
+@dataclass(frozen=True, eq=False)
+class ViewMaskSet:
+    labels: np.ndarray
+    """(K, h, w) int16: per view and pixel, the index of its mask in this set, -1 = none."""
+    view: np.ndarray
+    """(M,) int32 view of each mask."""
+    category: np.ndarray
+    """(M,) int32 category id of each mask."""
+    score: np.ndarray
+    """(M,) float32 in 0..1."""
+
+
+def save_view_masks(pred_dir: Path, masks: ViewMaskSet) -> Path:
+    """Write ``pred_dir/view_masks.npz`` atomically."""
+    pred_dir.mkdir(parents=True, exist_ok=True)
+    path = pred_dir / VIEW_MASKS
+    tmp = pred_dir / f".{VIEW_MASKS}.tmp"
+    save_npz(
+        tmp,
+        {
+            "labels": masks.labels.astype(np.int16),
+            "view": masks.view.astype(np.int32),
+            "category": masks.category.astype(np.int32),
+            "score": masks.score.astype(np.float32),
+        },
+    )
+    tmp.replace(path)
+    return path
+
+
+def load_view_masks(pred_dir: Path) -> ViewMaskSet:
+    path = Path(pred_dir) / VIEW_MASKS
+    data = load_npz(path)
+    missing = [k for k in ("labels", "view", "category", "score") if k not in data]
+    if missing:
+        raise ClutterShapeError(f"{path}: missing {', '.join(missing)}")
+    masks = ViewMaskSet(data["labels"], data["view"], data["category"], data["score"])
+    m = len(masks.category)
+    if masks.labels.ndim != 3 or masks.view.shape != (m,) or masks.score.shape != (m,):
+        raise ClutterShapeError(f"{path}: labels must be (K, h, w) and view, category, score one value per mask")
+    if m and (masks.labels.max() >= m or masks.view.max() >= masks.labels.shape[0]):
+        raise ClutterShapeError(f"{path}: mask or view indices out of range")
+    return masks

@@ -255,3 +255,17 @@ def scene_dirs(split: str | Path) -> list[Path]:
     if not split.is_dir():
         raise ClutterShapeError(f"split folder not found: {split}")
     return sorted(p for p in split.iterdir() if p.is_dir() and not p.name.startswith(layout.TMP_PREFIX))
+
+
+def train_val_scenes(dataset: Path, max_train: int, max_val: int) -> tuple[list[Path], list[Path]]:
+    """The first scenes of ``dataset/train`` and ``dataset/val``, as training uses them."""
+    for split in ("train", "val"):
+        if not (dataset / split).is_dir():
+            raise ClutterShapeError(
+                f"{dataset / split} not found: simulate it first (clutter-shape simulate {dataset} --split {split} ...)"
+            )
+    train_dirs = scene_dirs(dataset / "train")[:max_train]
+    val_dirs = scene_dirs(dataset / "val")[:max_val]
+    if not train_dirs or not val_dirs:
+        raise ClutterShapeError(f"{dataset}: the train and val splits need at least one scene each")
+    return train_dirs, val_dirs

@@ -171,3 +171,24 @@ def segmentation_ap(
         result.AP25 = float(np.mean([aps[0.25] for aps in values]))
         result.AP50 = float(np.mean([aps[0.5] for aps in values]))
     return result
+
+
+def true_positives(scene: SceneInstances, threshold: float = 0.5, min_gt_points: int = 50) -> list[tuple[int, int]]:
+    """(prediction index, ground-truth instance id) of a scene's true positives at point IoU
+    >= ``threshold``: the matching of :func:`category_ap` (per category, by score, one-to-one),
+    in one scene. Predictions matched to ignored instances are not true positives."""
+    p = _prepare(scene)
+    matched = np.zeros(len(p.gt_ids), dtype=bool)
+    pairs = []
+    for m in sorted(range(len(scene.pred_category)), key=lambda i: (-float(scene.pred_score[i]), i)):
+        candidates = (p.gt_cat == scene.pred_category[m]) & ~matched & (p.iou[m] >= threshold)
+        if not np.any(candidates):
+            continue
+        valid = candidates & (p.gt_size >= min_gt_points)
+        if np.any(valid):
+            candidates = valid
+        best = int(np.argmax(np.where(candidates, p.iou[m], -1.0)))
+        matched[best] = True
+        if p.gt_size[best] >= min_gt_points:
+            pairs.append((m, int(p.gt_ids[best])))
+    return pairs

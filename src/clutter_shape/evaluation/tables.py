@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
+
 from clutter_shape.errors import ClutterShapeError
 
 CLUTTER_LEVELS = {(5, 15): "Random", (5, 5): "Easy", (10, 10): "Normal", (15, 15): "Hard"}
@@ -25,8 +27,7 @@ def segmentation_table(results: dict[str, dict[str, dict]]) -> str:
     """Table II: ``results[method][column] = {"mAP", "AP25", "AP50"}`` (0..1) -> Markdown, in %."""
     if not results:
         raise ClutterShapeError("nothing to tabulate")
-    order = ["Random", "Easy", "Normal", "Hard"]
-    columns = sorted({c for r in results.values() for c in r}, key=lambda c: (order.index(c) if c in order else 9, c))
+    columns = _columns(results)
     head = "| Method | " + " | ".join(f"{c} mAP | {c} AP25 | {c} AP50" for c in columns) + " |"
     rule = "|---|" + "---|" * (3 * len(columns))
     rows = []
@@ -36,4 +37,25 @@ def segmentation_table(results: dict[str, dict[str, dict]]) -> str:
             r = by_column.get(column)
             cells += ["-"] * 3 if r is None else [f"{100 * r[k]:.2f}" for k in ("mAP", "AP25", "AP50")]
         rows.append(f"| {method} | " + " | ".join(cells) + " |")
+    return "\n".join([head, rule, *rows])
+
+
+def _columns(results: dict[str, dict[str, dict]]) -> list[str]:
+    order = ["Random", "Easy", "Normal", "Hard"]
+    return sorted({c for r in results.values() for c in r}, key=lambda c: (order.index(c) if c in order else 9, c))
+
+
+def chamfer_table(results: dict[str, dict[str, float]]) -> str:
+    """Table I: ``results[method][column]`` = chamfer distance (mm^2) -> Markdown."""
+    if not results:
+        raise ClutterShapeError("nothing to tabulate")
+    columns = _columns(results)  # type: ignore[arg-type]
+    head = "| Deformation | " + " | ".join(columns) + " |"
+    rule = "|---|" + "---|" * len(columns)
+    rows = [
+        f"| {method} | "
+        + " | ".join("-" if not np.isfinite(by_column.get(c, np.nan)) else f"{by_column[c]:.2f}" for c in columns)
+        + " |"
+        for method, by_column in results.items()
+    ]
     return "\n".join([head, rule, *rows])

@@ -6,18 +6,17 @@ Model files load with ``torch.load(weights_only=True)``, so a model file cannot 
 
 from __future__ import annotations
 
-import io
 from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 
-from clutter_shape.atomic_io import atomic_write
 from clutter_shape.errors import ClutterShapeError
 from clutter_shape.objects.categories import CATEGORY_NAMES
 from clutter_shape.segmentation.config import PointSegConfig
 from clutter_shape.segmentation.pointnet import PointSegNet
 from clutter_shape.segmentation.refine import ProposalNet
+from clutter_shape.torch_io import check_device, cpu_state, save_torch
 
 FORMAT = "clutter-shape-segmentation/1"
 SHIPPED_POINT_MODEL = Path(__file__).parent / "data" / "point_segmentation.pt"
@@ -34,19 +33,6 @@ class PointModel:
     training: dict
 
 
-def _cpu_state(module: torch.nn.Module) -> dict:
-    return {k: v.detach().cpu() for k, v in module.state_dict().items()}
-
-
-def save_torch(path: Path, payload: dict) -> None:
-    """``torch.save`` to ``path`` atomically (a killed run never leaves half a file)."""
-    buffer = io.BytesIO()
-    torch.save(payload, buffer)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_write(path) as handle:
-        handle.write(buffer.getvalue())
-
-
 def save_model(
     path: Path, network: PointSegNet, config: PointSegConfig, training: dict, refiner: ProposalNet | None = None
 ) -> None:
@@ -55,23 +41,11 @@ def save_model(
         "method": "point",
         "config": config.to_json(),
         "categories": list(CATEGORY_NAMES),
-        "state_dict": _cpu_state(network),
-        "refiner_state_dict": None if refiner is None else _cpu_state(refiner),
+        "state_dict": cpu_state(network),
+        "refiner_state_dict": None if refiner is None else cpu_state(refiner),
         "training": training,
     }
     save_torch(path, payload)
-
-
-def check_device(device: str) -> None:
-    """Raise ClutterShapeError unless torch can use ``device`` ("cpu", "cuda", "cuda:1", ...)."""
-    try:
-        parsed = torch.device(device)
-    except RuntimeError:
-        raise ClutterShapeError(f"--device {device!r}: expected cpu, cuda or cuda:N") from None
-    if parsed.type == "cuda" and not torch.cuda.is_available():
-        raise ClutterShapeError(f"--device {device}: torch sees no CUDA device (torch {torch.__version__})")
-    if parsed.type not in ("cpu", "cuda"):
-        raise ClutterShapeError(f"--device {device!r}: expected cpu, cuda or cuda:N")
 
 
 def load_model(path: Path, device: str = "cpu") -> PointModel:

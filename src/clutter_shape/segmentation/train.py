@@ -3,9 +3,7 @@ point-wise losses), validation mAP after every epoch, checkpoints and resume."""
 
 from __future__ import annotations
 
-import contextlib
 import time
-from collections.abc import Iterator
 from dataclasses import asdict
 from pathlib import Path
 
@@ -14,17 +12,25 @@ import torch
 from torch.nn import functional as F
 from tqdm import tqdm
 
-from clutter_shape.dataset.reader import scene_dirs
-from clutter_shape.errors import ClutterShapeError
+from clutter_shape.dataset.reader import train_val_scenes
 from clutter_shape.evaluation.segmentation_ap import SceneInstances, segmentation_ap
 from clutter_shape.objects.categories import CATEGORY_NAMES
 from clutter_shape.segmentation.config import PointSegConfig, TrainConfig
 from clutter_shape.segmentation.hierarchy import Hierarchy, build_hierarchy, concatenate
-from clutter_shape.segmentation.model_io import check_device, save_model, save_torch
+from clutter_shape.segmentation.model_io import save_model
 from clutter_shape.segmentation.pointnet import PointSegNet, estimate_normals, hierarchy_tensors, input_features
 from clutter_shape.segmentation.predict import instances_from_outputs
 from clutter_shape.segmentation.refine import ProposalExamples, ProposalNet, train_refiner
 from clutter_shape.segmentation.samples import CloudSample, load_samples
+from clutter_shape.torch_io import (
+    check_device,
+    checkpoint_path,
+    deterministic,
+    one_cycle,
+    resume,
+    save_torch,
+    training_state,
+)
 
 
 def _rotation_z(angle: float, flip: bool) -> np.ndarray:
@@ -114,18 +120,6 @@ def validation_ap(
     return {"mAP": result.mAP, "AP25": result.AP25, "AP50": result.AP50}
 
 
-@contextlib.contextmanager
-def _deterministic() -> Iterator[None]:
-    """Scatter-style backward passes (neighbour gathers, max-pooling) otherwise add in a
-    thread-dependent order, and a seed would give a close but not identical model."""
-    before = torch.are_deterministic_algorithms_enabled()
-    torch.use_deterministic_algorithms(True, warn_only=True)
-    try:
-        yield
-    finally:
-        torch.use_deterministic_algorithms(before)
-
-
 def train_point_segmentation(
     dataset: Path,
     out: Path,
@@ -138,22 +132,14 @@ def train_point_segmentation(
     A checkpoint (``out`` + ``.checkpoint``) is written after every epoch; a rerun with the
     same settings resumes from it. The run is reproducible for a seed on one device.
     """
-    with _deterministic():
+    with deterministic():
         return _train(dataset, out, train or TrainConfig(), config or PointSegConfig(), progress)
 
 
 def _train(dataset: Path, out: Path, train: TrainConfig, config: PointSegConfig, progress: bool) -> dict:
     device = train.device
     check_device(device)
-    for split in ("train", "val"):
-        if not (dataset / split).is_dir():
-            raise ClutterShapeError(
-                f"{dataset / split} not found: simulate it first (clutter-shape simulate {dataset} --split {split} ...)"
-            )
-    train_dirs = scene_dirs(dataset / "train")[: train.max_train_scenes]
-    val_dirs = scene_dirs(dataset / "val")[: train.val_scenes]
-    if not train_dirs or not val_dirs:
-        raise ClutterShapeError(f"{dataset}: the train and val splits need at least one scene each")
+    train_dirs, val_dirs = train_val_scenes(dataset, train.max_train_scenes, train.val_scenes)
 
     torch.manual_seed(train.seed)
     started = time.perf_counter()
@@ -163,28 +149,12 @@ def _train(dataset: Path, out: Path, train: TrainConfig, config: PointSegConfig,
     val_items = [_Prepared(s, config) for s in load_samples(val_dirs)]
 
     network = PointSegNet(config.network, len(CATEGORY_NAMES)).to(device)
-    optimizer = torch.optim.AdamW(network.parameters(), lr=train.learning_rate, weight_decay=train.weight_decay)
     steps_per_epoch = int(np.ceil(len(train_items) / train.scenes_per_step))
-    scheduler = torch.optim.lr_scheduler.OneCycleLR(
-        optimizer, max_lr=train.learning_rate, total_steps=train.epochs * steps_per_epoch, pct_start=0.1
-    )
+    optimizer, scheduler = one_cycle(network, train.learning_rate, train.weight_decay, train.epochs * steps_per_epoch)
     settings = {"train": asdict(train), "config": config.to_json(), "scenes": [d.name for d in train_dirs]}
-    checkpoint = out.with_name(out.name + ".checkpoint")
-    history: list[dict] = []
-    first_epoch = 0
-    state: dict = {}
-    if checkpoint.is_file():
-        try:  # on the CPU first: the RNG state must stay a CPU tensor
-            state = torch.load(checkpoint, map_location="cpu", weights_only=False)
-        except Exception as exc:  # torch raises many kinds for damaged files
-            raise ClutterShapeError(f"cannot read checkpoint {checkpoint} (delete it to start afresh): {exc}") from None
-        if not _same_run(state.get("settings", {}), settings):
-            raise ClutterShapeError(f"{checkpoint} belongs to a run with other settings; delete it to start afresh")
-        network.load_state_dict(state["network"])
-        optimizer.load_state_dict(state["optimizer"])
-        scheduler.load_state_dict(state["scheduler"])
-        torch.set_rng_state(state["torch_rng"])
-        history, first_epoch = state["history"], state["epoch"]
+    checkpoint = checkpoint_path(out)
+    state, history, first_epoch = resume(checkpoint, settings, network, optimizer, scheduler, _same_run)
+    if first_epoch:
         say(f"resuming from {checkpoint} after epoch {first_epoch}")
     refiner = ProposalNet(len(CATEGORY_NAMES), config.refine.width).to(device)
     if state.get("refiner") is not None:
@@ -234,19 +204,8 @@ def _train(dataset: Path, out: Path, train: TrainConfig, config: PointSegConfig,
             f"{record['offset']:.3f}) | val mAP {100 * metrics['mAP']:.1f} AP25 {100 * metrics['AP25']:.1f} "
             f"AP50 {100 * metrics['AP50']:.1f}"
         )
-        save_torch(
-            checkpoint,
-            {
-                "settings": settings,
-                "network": network.state_dict(),
-                "optimizer": optimizer.state_dict(),
-                "scheduler": scheduler.state_dict(),
-                "torch_rng": torch.get_rng_state(),
-                "history": history,
-                "epoch": epoch + 1,
-                "refiner": refiner.state_dict(),
-            },
-        )
+        state = training_state(settings, network, optimizer, scheduler, history, refiner=refiner.state_dict())
+        save_torch(checkpoint, state)
     final = validation_ap(network, refiner, config, val_items, device)
     training = {
         "final_val": final,

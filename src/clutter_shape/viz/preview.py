@@ -46,6 +46,44 @@ def preview_image(scene: SceneData, cloud: FusedCloud, tile_width: int = 400) ->
     for index, (tile, caption) in enumerate(tiles):
         x, y = (index % columns) * tile_width, (index // columns) * tile_height
         canvas.paste(tile, (x, y))
-        draw.rectangle([x, y, x + 8 + 7 * len(caption), y + 16], fill=(255, 255, 255))
-        draw.text((x + 4, y + 2), caption, fill=(0, 0, 0))
+        _caption(draw, x, y, caption)
+    return canvas
+
+
+def _caption(draw: ImageDraw.ImageDraw, x: int, y: int, caption: str) -> None:
+    draw.rectangle([x, y, x + 8 + 7 * len(caption), y + 16], fill=(255, 255, 255))
+    draw.text((x + 4, y + 2), caption, fill=(0, 0, 0))
+
+
+def shapes_image(scene: SceneData, cloud: FusedCloud, estimates: list, tile_width: int = 400) -> Image.Image:
+    """Observed cloud, estimated complete shapes and true complete shapes side by side, each
+    object in the colour of the ground-truth instance nearest to its estimated frame."""
+    from clutter_shape.geometry.transforms import transform_points
+
+    width, height = tile_width, round(tile_width * 0.75)
+    camera = cloud_camera(width, height)
+    objects = scene.objects or []
+    palette = label_palette(max((o.inst_id for o in objects), default=0) + 1)
+    centres = np.array([o.T_world_obj[:3, 3] for o in objects]).reshape(-1, 3)
+
+    def colour_of(pose: np.ndarray) -> np.ndarray:
+        if not len(centres):
+            return np.array(UNLABELLED, dtype=np.uint8)
+        return palette[objects[int(np.argmin(np.linalg.norm(centres - pose[:3, 3], axis=1)))].inst_id]
+
+    estimated = [(e.shape_points, colour_of(e.T_world_obj)) for e in estimates]
+    truth = [(transform_points(o.T_world_obj, scene.gt_shapes[o.inst_id]), palette[o.inst_id]) for o in objects]
+    panels = [(cloud_image(cloud, width, height), f"observed cloud, {len(cloud)} points")]
+    for parts, caption in ((estimated, f"estimated shapes ({len(estimated)})"), (truth, f"true shapes ({len(truth)})")):
+        if parts:
+            points = np.concatenate([p for p, _ in parts])
+            colors = np.concatenate([np.repeat(c[None], len(p), axis=0) for p, c in parts])
+        else:
+            points, colors = np.zeros((0, 3)), np.zeros((0, 3), dtype=np.uint8)
+        panels.append((splat_points(camera, points, colors, radius=2), caption))  # 4096 points an object: wider splats
+    canvas = Image.new("RGB", (len(panels) * width, height), (255, 255, 255))
+    draw = ImageDraw.Draw(canvas)
+    for index, (tile, caption) in enumerate(panels):
+        canvas.paste(Image.fromarray(tile), (index * width, 0))
+        _caption(draw, index * width, 0, caption)
     return canvas

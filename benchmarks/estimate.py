@@ -1,0 +1,78 @@
+"""Time of `clutter-shape estimate` per object and per scene (ground-truth segmentation, known pose).
+
+    python benchmarks/estimate.py data/test_hard [--model FILE] [--scenes 10] [--deform full] [--device cpu]
+
+For each scene the instances are taken from the ground-truth masks of the fused cloud
+(read + fuse is timed apart, as `segment` does it too), then each is estimated as the command
+does it: canonicalise, one batched network pass, deform, sample 4096 points, place in the world.
+Writing the PLY files is timed separately. The first scene warms up and is not counted.
+Target (issue 4, 2-core CPU): <= 30 ms per object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from clutter_shape.dataset.reader import load_scene, scene_dirs
+from clutter_shape.dataset.shape_predictions import save_estimates
+from clutter_shape.geometry.pointcloud import fuse_scene
+from clutter_shape.shape.estimate import ShapeEstimator, renumbered, segmentation_from_truth, segments_of
+from clutter_shape.shape.pose import KnownPose
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("split", type=Path, help="split folder, e.g. data/test_hard")
+    parser.add_argument("--model", type=Path, help="default: the shipped model")
+    parser.add_argument("--scenes", type=int, default=10)
+    parser.add_argument("--deform", default="full", choices=("full", "scale", "surface", "none"))
+    parser.add_argument("--device", default="cpu")
+    args = parser.parse_args()
+
+    estimator = ShapeEstimator(args.model, args.deform, device=args.device)
+    dirs = scene_dirs(args.split)[: args.scenes + 1]
+    if len(dirs) < 2:
+        raise SystemExit(f"{args.split}: need at least 2 scenes (the first one only warms up)")
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for index, scene_dir in enumerate(dirs):
+            start = time.perf_counter()
+            scene = load_scene(scene_dir)
+            truth = fuse_scene(scene)
+            segmentation = segmentation_from_truth(truth, {o.inst_id: o.category for o in scene.objects})
+            fused = time.perf_counter()
+            result = estimator.estimate(segments_of(segmentation), KnownPose(scene, truth))
+            estimated = time.perf_counter()
+            save_estimates(
+                Path(tmp) / scene.name,
+                scene.name,
+                {},
+                result.objects,
+                result.skipped,
+                renumbered(segmentation, result.kept),
+            )
+            written = time.perf_counter()
+            if index > 0:
+                rows.append((fused - start, estimated - fused, written - estimated, len(result.objects)))
+    fusion, estimate, write, objects = (np.array(c, dtype=float) for c in zip(*rows, strict=True))
+    per_object = estimate / np.maximum(objects, 1)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
+    print(f"{len(rows)} scenes of {args.split}, {objects.mean():.1f} objects on average, --deform {args.deform}")
+    print(
+        f"estimation per object: {1000 * per_object.mean():.1f} ms mean, {1000 * per_object.max():.1f} ms worst scene"
+    )
+    print(
+        f"per scene: estimation {estimate.mean():.3f} s | writing PLY files {write.mean():.3f} s | "
+        f"read + fuse + ground-truth segments {fusion.mean():.2f} s"
+    )
+    print(f"peak memory: {peak:.2f} GB")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,128 @@
+"""``clutter-shape estimate``: shape estimation of every segmented instance."""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import sys
+from dataclasses import asdict, replace
+from pathlib import Path
+
+from tqdm import tqdm
+
+from clutter_shape.dataset import layout
+from clutter_shape.dataset.predictions import SEGMENTATION, load_segmentation
+from clutter_shape.dataset.reader import load_scene, scene_dirs
+from clutter_shape.dataset.shape_predictions import OBJECTS, save_estimates
+from clutter_shape.errors import ClutterShapeError
+from clutter_shape.shape.config import DEFORM_MODES, EstimateConfig
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser(
+        "estimate",
+        help="shape estimation per segmented instance (writes objects.json, shapes/, meshes/)",
+        description="Estimate the complete shape of every instance of SCENE's segmentation into PRED "
+        "(objects.json, shapes/<id>.ply, meshes/<id>.ply and the segmentation they index). Given a split "
+        "folder, estimate every scene into PRED/<scene>/ (with --segmentation ROOT/<scene>), skipping scenes "
+        "already done. Instances with too few points, or no pose, are skipped with a warning and listed "
+        "under 'skipped' in objects.json; the segmentation written beside it drops them, so PRED must be "
+        "another folder than the segmentation read.",
+    )
+    parser.add_argument("scene", type=Path, help="scene folder, or a split folder of scenes")
+    parser.add_argument(
+        "--segmentation", required=True, help="'gt' (the ground-truth masks) or a folder with segmentation.npz"
+    )
+    parser.add_argument(
+        "--deform",
+        choices=DEFORM_MODES,
+        default="full",
+        help="full: scale + surface (default); scale / surface: one transform; none: the undeformed template",
+    )
+    parser.add_argument(
+        "--pose",
+        choices=("known",),
+        default="known",
+        help="known: the true pose from scene_objects.json (the paper's protocol)",
+    )
+    parser.add_argument(
+        "--refine-steps",
+        type=int,
+        default=EstimateConfig().refine.steps,
+        help="test-time fitting steps of the parameters to the observed points (default %(default)s; 0: the "
+        "network's estimate as it is)",
+    )
+    parser.add_argument("--out", type=Path, required=True, help="prediction folder")
+    parser.add_argument("--model", type=Path, help="shape model file (default: the shipped model)")
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar or warnings")
+    parser.set_defaults(run=run)
+
+
+def _jobs(args: argparse.Namespace) -> list[tuple[Path, Path | None, Path]]:
+    """(scene, segmentation folder or None for gt, output folder) per scene to do."""
+    gt = args.segmentation == "gt"
+    seg_root = None if gt else Path(args.segmentation)
+    if seg_root is not None and not seg_root.is_dir():
+        raise ClutterShapeError(f"segmentation folder not found: {seg_root}")
+    if seg_root is not None and seg_root.resolve() == args.out.resolve():
+        raise ClutterShapeError("--out must differ from --segmentation: estimate rewrites the segmentation it writes")
+    if (args.scene / layout.SCENE_CAMERA).is_file():
+        return [(args.scene, seg_root, args.out)]
+    if not args.scene.is_dir():
+        raise ClutterShapeError(f"scene folder not found: {args.scene}")
+    scenes = scene_dirs(args.scene)
+    if not scenes:
+        raise ClutterShapeError(f"{args.scene} holds no scenes")
+    if seg_root is not None and (seg_root / args.scene.name).is_dir():
+        seg_root = seg_root / args.scene.name  # a method root holding ROOT/<split>/<scene>
+    jobs = [(s, None if seg_root is None else seg_root / s.name, args.out / s.name) for s in scenes]
+    for _, seg, _ in jobs:
+        if seg is not None and not (seg / SEGMENTATION).is_file():
+            raise ClutterShapeError(f"no {SEGMENTATION} in {seg}: segment the split first")
+    return [job for job in jobs if not (job[2] / OBJECTS).is_file()]
+
+
+def run(args: argparse.Namespace) -> int:
+    from clutter_shape.geometry.pointcloud import fuse_scene
+    from clutter_shape.shape.estimate import ShapeEstimator, renumbered, segmentation_from_truth, segments_of
+    from clutter_shape.shape.model_io import SHIPPED_SHAPE_MODEL
+    from clutter_shape.shape.pose import KnownPose
+
+    if args.refine_steps < 0:
+        raise ClutterShapeError(f"--refine-steps must be 0 or more, got {args.refine_steps}")
+    jobs = _jobs(args)
+    defaults = EstimateConfig()
+    config = replace(defaults, refine=replace(defaults.refine, steps=args.refine_steps))
+    estimator = ShapeEstimator(args.model, args.deform, config, device=args.device)
+    model_path = Path(args.model or SHIPPED_SHAPE_MODEL)
+    method = {
+        "segmentation": args.segmentation,
+        "deform": args.deform,
+        "pose": args.pose,
+        "refine": asdict(config.refine),
+        "model": str(model_path),
+        "model_sha256": hashlib.sha256(model_path.read_bytes()).hexdigest(),
+    }
+    total_objects = total_skipped = 0
+    for scene_dir, seg_dir, pred_dir in tqdm(jobs, desc="estimate", unit="scene", disable=args.quiet or len(jobs) < 2):
+        scene = load_scene(scene_dir)
+        truth = fuse_scene(scene)
+        if seg_dir is None:
+            if scene.objects is None:
+                raise ClutterShapeError(f"{scene_dir}: --segmentation gt needs scene_objects.json")
+            segmentation = segmentation_from_truth(truth, {o.inst_id: o.category for o in scene.objects})
+        else:
+            segmentation = load_segmentation(seg_dir)
+        result = estimator.estimate(segments_of(segmentation), KnownPose(scene, truth))
+        save_estimates(
+            pred_dir, scene.name, method, result.objects, result.skipped, renumbered(segmentation, result.kept)
+        )
+        total_objects += len(result.objects)
+        total_skipped += len(result.skipped)
+        if result.skipped and not args.quiet:
+            listed = "; ".join(f"#{s['segment']} {s['category']}: {s['reason']}" for s in result.skipped[:4])
+            more = f" (+{len(result.skipped) - 4} more)" if len(result.skipped) > 4 else ""
+            print(f"warning: {scene.name}: skipped {len(result.skipped)} instance(s): {listed}{more}", file=sys.stderr)
+    print(f"{args.out}: {len(jobs)} scene(s), {total_objects} object(s) estimated, {total_skipped} skipped")
+    return 0

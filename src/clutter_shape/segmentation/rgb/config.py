@@ -1,0 +1,92 @@
+"""Typed configuration of the RGB branch: the 2D network, its training, projection and merging."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+
+
+@dataclass(frozen=True)
+class ImageNetConfig:
+    """The Yolact-style network (``segmentation.rgb.network``)."""
+
+    height: int = 240
+    width: int = 320
+    """Input size: the 640x480 views at half resolution."""
+    use_depth: bool = True
+    """Feed the view's depth as a fourth channel (the rig is RGB-D; depth separates
+    objects of one colour that touch)."""
+    channels: tuple[int, ...] = (24, 32, 64, 96, 128)
+    """Backbone widths at strides 2, 4, 8, 16, 32."""
+    fpn: int = 64
+    """Width of the feature pyramid and the heads."""
+    prototypes: int = 16
+    """Yolact's k: prototype masks, computed at stride 2 (120x160)."""
+
+    @property
+    def input_channels(self) -> int:
+        return 4 if self.use_depth else 3
+
+
+@dataclass(frozen=True)
+class ImageTrainConfig:
+    """Training of the 2D network (``clutter-shape train segmentation --method rgb``)."""
+
+    epochs: int = 8
+    batch_size: int = 8
+    learning_rate: float = 3e-3
+    weight_decay: float = 1e-4
+    max_train_scenes: int = 300
+    val_scenes: int = 10
+    min_pixels: int = 20
+    """Instances with fewer visible pixels at the network's resolution are not targets."""
+    mask_weight: float = 2.0
+    size_weight: float = 0.1
+    seed: int = 0
+    device: str = "cpu"
+
+
+@dataclass(frozen=True)
+class DetectConfig:
+    """Turning network outputs into masks (peaks, masks, NMS)."""
+
+    score_threshold: float = 0.1
+    max_detections: int = 40
+    mask_threshold: float = 0.5
+    nms_iou: float = 0.5
+    """Fast NMS (Yolact): a detection whose mask overlaps a better one of its category by more is dropped."""
+    min_pixels: int = 20
+
+
+@dataclass(frozen=True)
+class MergeConfig:
+    """Masks to cloud partitions, and partitions merged across views (the paper's equation 1)."""
+
+    erosion: int = 2
+    """Pixels (at 640x480) eroded off every mask border, so labels do not bleed onto neighbours."""
+    min_points: int = 20
+    """Smaller partitions are dropped."""
+    chamfer_threshold: float = 2e-4
+    """h: partitions of one category closer than this (chamfer distance, m^2) are united
+    (tuned on the validation split, see docs/rgb-segmentation.md)."""
+
+
+@dataclass(frozen=True)
+class RGBSegConfig:
+    network: ImageNetConfig = field(default_factory=ImageNetConfig)
+    detect: DetectConfig = field(default_factory=DetectConfig)
+    merge: MergeConfig = field(default_factory=MergeConfig)
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, data: dict) -> RGBSegConfig:
+        def build(kind: type, values: dict) -> object:
+            known = {f.name for f in fields(kind)}
+            return kind(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items() if k in known})
+
+        return cls(
+            network=build(ImageNetConfig, data.get("network", {})),  # type: ignore[arg-type]
+            detect=build(DetectConfig, data.get("detect", {})),  # type: ignore[arg-type]
+            merge=build(MergeConfig, data.get("merge", {})),  # type: ignore[arg-type]
+        )

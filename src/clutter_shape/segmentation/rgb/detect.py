@@ -1,0 +1,106 @@
+"""From network outputs to instance masks of a view: centre peaks, Yolact mask assembly
+cropped to the predicted box, Fast NMS, and disjoint masks."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from clutter_shape.dataset.predictions import ViewMaskSet
+from clutter_shape.segmentation.rgb.config import DetectConfig
+from clutter_shape.segmentation.rgb.network import assemble_masks
+from clutter_shape.segmentation.rgb.targets import HEAD_STRIDE, PROTO_STRIDE
+
+
+@dataclass(frozen=True, eq=False)
+class ViewMasks:
+    """The instances found in one view."""
+
+    masks: np.ndarray
+    """(m, H, W) bool, disjoint, at the size asked for."""
+    category: np.ndarray
+    """(m,) int64."""
+    score: np.ndarray
+    """(m,) float64 in 0..1."""
+
+    def label_image(self) -> np.ndarray:
+        """(H, W) int64 index of the mask holding each pixel, -1 for none."""
+        labels = np.full(self.masks.shape[1:], -1, dtype=np.int64)
+        for m, mask in enumerate(self.masks):
+            labels[mask] = m
+        return labels
+
+
+def mask_set(found: list[ViewMasks]) -> ViewMaskSet:
+    """The masks of all views as the file ``view_masks.npz`` stores them."""
+    labels, view, offset = [], [], 0
+    for k, masks in enumerate(found):
+        image = masks.label_image()
+        labels.append(np.where(image >= 0, image + offset, -1))
+        view += [k] * len(masks.score)
+        offset += len(masks.score)
+    return ViewMaskSet(
+        labels=np.stack(labels),
+        view=np.array(view, dtype=np.int64),
+        category=np.concatenate([m.category for m in found]),
+        score=np.concatenate([m.score for m in found]),
+    )
+
+
+def detect(outputs: dict[str, torch.Tensor], index: int, config: DetectConfig, size: tuple[int, int]) -> ViewMasks:
+    """Instances of image ``index`` of a batch's outputs, masks at ``size`` = (height, width)."""
+    heat = torch.sigmoid(outputs["heatmap"][index])  # (C, h8, w8)
+    peaks = heat * (F.max_pool2d(heat[None], 3, 1, 1)[0] == heat)
+    scores, flat = peaks.reshape(-1).topk(min(config.max_detections, peaks.numel()))
+    keep = scores > config.score_threshold
+    scores, flat = scores[keep], flat[keep]
+    _, h8, w8 = heat.shape
+    category, cell = flat // (h8 * w8), flat % (h8 * w8)
+    y, x = cell // w8, cell % w8
+    box = outputs["box"][index][:, y, x]  # (4, n)
+    width, height = box[0].exp() * HEAD_STRIDE, box[1].exp() * HEAD_STRIDE
+    cx, cy = (x + box[2]) * HEAD_STRIDE, (y + box[3]) * HEAD_STRIDE
+    prototypes = outputs["prototypes"][index]
+    logits = assemble_masks(prototypes, outputs["coefficients"][index][:, y, x].T)  # (n, h2, w2)
+    h2, w2 = logits.shape[-2:]
+    rows = (torch.arange(h2, device=logits.device) + 0.5) * PROTO_STRIDE
+    cols = (torch.arange(w2, device=logits.device) + 0.5) * PROTO_STRIDE
+    margin = 1.15  # Yolact crops to the box; a little slack keeps borders the box regression cut
+    inside_y = (rows[None] - cy[:, None]).abs() <= 0.5 * margin * height[:, None] + PROTO_STRIDE
+    inside_x = (cols[None] - cx[:, None]).abs() <= 0.5 * margin * width[:, None] + PROTO_STRIDE
+    probability = torch.sigmoid(logits) * (inside_y[:, :, None] & inside_x[:, None, :])
+    masks = probability > config.mask_threshold
+    area = masks.flatten(1).sum(1)
+    valid = area * PROTO_STRIDE**2 >= config.min_pixels
+    masks, probability, scores, category = masks[valid], probability[valid], scores[valid], category[valid]
+    keep = fast_nms(masks, category, scores, config.nms_iou)
+    probability, scores, category = probability[keep], scores[keep], category[keep]
+    full = F.interpolate(probability[None], size=size, mode="bilinear", align_corners=False)[0] if len(keep) else None
+    out = np.zeros((len(keep), *size), dtype=bool)
+    if full is not None:
+        # Disjoint masks: each pixel goes to the best-scored mask that claims it.
+        claimed = full > config.mask_threshold
+        ranked = torch.where(claimed, scores[:, None, None].expand_as(full), torch.full_like(full, -1.0))
+        owner = ranked.argmax(dim=0)
+        owned = claimed.any(dim=0)
+        for m in range(len(keep)):
+            out[m] = ((owner == m) & owned).cpu().numpy()
+    return ViewMasks(out, category.cpu().numpy().astype(np.int64), scores.cpu().numpy().astype(np.float64))
+
+
+def fast_nms(masks: torch.Tensor, category: torch.Tensor, scores: torch.Tensor, threshold: float) -> torch.Tensor:
+    """Yolact's Fast NMS on masks: drop a detection whose mask IoU with a better-scored one of
+    its category exceeds ``threshold``. Returns kept indices, best first."""
+    if len(scores) == 0:
+        return torch.zeros(0, dtype=torch.long, device=scores.device)
+    order = scores.argsort(descending=True)
+    flat = masks[order].flatten(1).float()
+    inter = flat @ flat.T
+    area = flat.sum(1)
+    iou = inter / (area[:, None] + area[None] - inter).clamp_min(1)
+    same = category[order][:, None] == category[order][None]
+    iou = torch.triu(iou * same, diagonal=1)
+    return order[iou.max(dim=0).values <= threshold]

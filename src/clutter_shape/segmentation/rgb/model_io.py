@@ -1,0 +1,68 @@
+"""RGB model files: the 2D network's weights, its settings and the category list (loaded
+with ``torch.load(weights_only=True)``, so a model file cannot run code)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from clutter_shape.errors import ClutterShapeError
+from clutter_shape.objects.categories import CATEGORY_NAMES
+from clutter_shape.segmentation.rgb.config import RGBSegConfig
+from clutter_shape.segmentation.rgb.network import ImageInstanceNet
+from clutter_shape.torch_io import check_device, cpu_state, save_torch
+
+FORMAT = "clutter-shape-rgb-segmentation/1"
+SHIPPED_RGB_MODEL = Path(__file__).parent.parent / "data" / "rgb_segmentation.pt"
+"""The model ``segment --method rgb`` uses by default (made by ``train segmentation --method rgb``)."""
+
+
+@dataclass(frozen=True, eq=False)
+class RGBModel:
+    network: ImageInstanceNet
+    config: RGBSegConfig
+    training: dict
+
+
+def save_rgb_model(path: Path, network: ImageInstanceNet, config: RGBSegConfig, training: dict) -> None:
+    payload = {
+        "format": FORMAT,
+        "method": "rgb",
+        "config": config.to_json(),
+        "categories": list(CATEGORY_NAMES),
+        "state_dict": cpu_state(network),
+        "training": training,
+    }
+    save_torch(path, payload)
+
+
+def load_rgb_model(path: Path | None = None, device: str = "cpu") -> RGBModel:
+    check_device(device)
+    if path is None and not SHIPPED_RGB_MODEL.is_file():
+        raise ClutterShapeError(
+            "no RGB model ships yet: train one (clutter-shape train segmentation DATASET --method rgb --out MODEL) "
+            "and pass --model MODEL"
+        )
+    path = Path(path) if path is not None else SHIPPED_RGB_MODEL
+    if not path.is_file():
+        raise ClutterShapeError(f"model file not found: {path}")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many kinds for damaged files
+        raise ClutterShapeError(f"cannot read model file {path}: {str(exc).splitlines()[0][:200]}") from None
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise ClutterShapeError(f"{path} is not a {FORMAT} model file")
+    categories = payload.get("categories", [])
+    if categories != list(CATEGORY_NAMES[: len(categories)]):
+        raise ClutterShapeError(f"{path} was trained on other categories: {categories}")
+    try:
+        config = RGBSegConfig.from_json(payload["config"])
+        network = ImageInstanceNet(config.network, len(categories))
+        network.load_state_dict(payload["state_dict"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        reason = str(exc).splitlines()[0][:200]
+        raise ClutterShapeError(f"model file {path} does not fit the network: {reason}") from None
+    network.to(device).eval()
+    return RGBModel(network, config, payload.get("training", {}))

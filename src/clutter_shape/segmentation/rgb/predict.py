@@ -1,0 +1,51 @@
+"""Segmenting a scene with the RGB branch: 2D instances per view, projected and merged."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from clutter_shape.dataset.predictions import Segmentation
+from clutter_shape.dataset.reader import SceneData
+from clutter_shape.segmentation.rgb.config import MergeConfig
+from clutter_shape.segmentation.rgb.data import network_input, view_image
+from clutter_shape.segmentation.rgb.detect import ViewMasks, detect
+from clutter_shape.segmentation.rgb.merge import merge_partitions, partitions, segmentation_from_partitions
+from clutter_shape.segmentation.rgb.model_io import load_rgb_model
+
+
+class RGBSegmenter:
+    """``segment --method rgb`` with a model file (default: the shipped model)."""
+
+    def __init__(self, model: Path | None = None, device: str = "cpu", merge: MergeConfig | None = None):
+        self.model = load_rgb_model(model, device)
+        self.device = device
+        self.merge = merge or self.model.config.merge
+
+    def view_masks(self, scene: SceneData) -> list[ViewMasks]:
+        """Instances of every view, masks at the views' full resolution."""
+        config = self.model.config
+        images = [view_image(view, config.network) for view in scene.views]
+        with torch.no_grad():
+            outputs = self.model.network(network_input(images, config.network).to(self.device))
+        return [
+            detect(outputs, k, config.detect, (view.camera.height, view.camera.width))
+            for k, view in enumerate(scene.views)
+        ]
+
+    def segment(self, scene: SceneData, points: np.ndarray, masks: list[ViewMasks] | None = None) -> Segmentation:
+        """Instances of the fused cloud ``points`` (n, 3) of ``scene``; ``masks`` reuses view masks."""
+        masks = masks if masks is not None else self.view_masks(scene)
+        parts = partitions(points, scene.views, masks, self.merge)
+        merged = merge_partitions(points, parts, self.merge.chamfer_threshold)
+        return segmentation_from_partitions(points, merged, len(scene.views), self.merge.min_points)
+
+    def with_threshold(self, threshold: float) -> RGBSegmenter:
+        """The same segmenter with another merging threshold h (for tuning)."""
+        other = object.__new__(RGBSegmenter)
+        other.model, other.device = self.model, self.device
+        other.merge = replace(self.merge, chamfer_threshold=threshold)
+        return other

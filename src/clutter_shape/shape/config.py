@@ -1,0 +1,127 @@
+"""Settings of the shape-estimation stage, one dataclass per step (one place per default)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+from typing import Literal
+
+DeformMode = Literal["full", "scale", "surface", "none"]
+DEFORM_MODES: tuple[DeformMode, ...] = ("full", "scale", "surface", "none")
+"""``full`` = F_sur o F_sca (the paper's method), ``scale`` = F_sca only, ``surface`` = F_sur only,
+``none`` = the undeformed template (Table I rows Ours, Scale-only, Surface-only, None)."""
+
+
+@dataclass(frozen=True)
+class TemplateConfig:
+    """How a category template (the mean training shape) is built, see ``shape.templates``."""
+
+    grid: int = 64
+    """Signed-distance grid cells along the longest side of the category's mean box."""
+    surface_samples: int = 100_000
+    """Points sampled on each training mesh to compute distances (about 0.3 mm apart on a can)."""
+    shell: float = 0.6
+    """Every surface is thickened to a shell of +-shell cells, so thin walls (cups, bowls)
+    survive the grid. It inflates solids by the same amount (about 0.6 mm)."""
+    max_vertices: int = 2000
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class RegressorConfig:
+    """The 3D-GCN regressor (``shape.regressor``)."""
+
+    input_points: int = 256
+    """Points of the partial cloud the network sees (sampled with replacement if fewer)."""
+    template_points: int = 128
+    """Template vertices fed beside the partial cloud (farthest-point subset)."""
+    neighbours: int = 10
+    supports: int = 3
+    """Support directions per 3D-GCN kernel (Lin et al. use 1-7)."""
+    channels: tuple[int, ...] = (48, 96, 192)
+    pool_ratio: int = 4
+    """Each 3D-GCN max-pool keeps one point in this many."""
+    head_width: int = 256
+    scale_range: tuple[float, float] = (1 / 3, 3.0)
+    """Bounds of each alpha. Templates are category means, so an instance can be far from
+    its template (boxes range from 2 to 11 cm in height). alpha = exp(lo + (hi - lo) sigmoid(x)) in log
+    space, so an untrained head (x = 0) gives alpha = 1 for this symmetric range."""
+    surface_range: float = 0.5
+    """|eps| at most this."""
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, data: dict) -> RegressorConfig:
+        known = {f.name for f in fields(cls)}
+        values = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items() if k in known}
+        return cls(**values)
+
+
+@dataclass(frozen=True)
+class ShapeTrainConfig:
+    """Training of the regressor on partial instance clouds of simulated scenes."""
+
+    epochs: int = 16
+    batch_size: int = 32
+    learning_rate: float = 2e-3
+    weight_decay: float = 1e-4
+    max_train_scenes: int = 300
+    val_scenes: int = 10
+    min_points: int = 20
+    """Instances with fewer observed points are not trained on (``estimate`` skips them too)."""
+    loss_points: int = 512
+    """Points sampled on the deformed template and on the true shape for the training chamfer."""
+    augment_scale: tuple[float, float] = (0.8, 1.25)
+    """Random per-axis stretch applied to a partial cloud and its true shape alike, so the
+    network sees sizes beyond the training instances' deformation range."""
+    augment_surface: float = 0.15
+    """Random F_sur (|eps| up to this) applied to a partial cloud and its true shape alike: without
+    it the network sees little eps variation and shrinks its eps towards zero."""
+    augment_jitter: float = 0.001
+    """Gaussian noise (m) on the observed points."""
+    augment_yaw: float = 0.05
+    """Pose noise: rotation about z (rad, std) of the observed points; symmetric categories
+    get a uniform rotation instead (their yaw is meaningless)."""
+    augment_shift: float = 0.003
+    """Pose noise: translation (m, std) of the observed points."""
+    seed: int = 0
+    device: str = "cpu"
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class RefineFitConfig:
+    """Test-time fitting of the head's parameters to the observed points (``shape.refine``)."""
+
+    steps: int = 8
+    """Adam steps; 0 keeps the network's estimate as it is."""
+    learning_rate: float = 0.04
+    prior: float = 1.0
+    """Weight of the squared distance (log alpha, eps) from the network's estimate, against the
+    mean squared point-to-surface distance in cm^2."""
+    samples: int = 256
+    """Surface points per step."""
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class EstimateConfig:
+    """Settings of ``estimate``."""
+
+    min_points: int = 20
+    """Instances with fewer observed points are skipped (with a warning, counted in objects.json)."""
+    shape_points: int = 4096
+    """Points written to shapes/<id>.ply (the spec asks for at least 2048)."""
+    seed: int = 0
+    refine: RefineFitConfig = field(default_factory=RefineFitConfig)
+
+
+@dataclass(frozen=True)
+class ShapeConfig:
+    """Everything a shape model file records."""
+
+    regressor: RegressorConfig = field(default_factory=RegressorConfig)
+    train: ShapeTrainConfig = field(default_factory=ShapeTrainConfig)

@@ -1,0 +1,183 @@
+"""Shape estimation of every segmented instance: observed points to the canonical frame,
+the regressor's box-cage parameters, the deformed template placed in the world."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from clutter_shape.dataset.predictions import Segmentation
+from clutter_shape.dataset.shape_predictions import EstimatedObject
+from clutter_shape.errors import ClutterShapeError
+from clutter_shape.geometry.pointcloud import FusedCloud
+from clutter_shape.geometry.transforms import invert_transform, transform_points
+from clutter_shape.objects.categories import CATEGORY_NAMES, category_id
+from clutter_shape.shape.config import DEFORM_MODES, DeformMode, EstimateConfig
+from clutter_shape.shape.deform import deform
+from clutter_shape.shape.model_io import load_shape_model
+from clutter_shape.shape.pose import PoseSource, Segment
+from clutter_shape.shape.refine import refine_parameters
+from clutter_shape.shape.samples import fixed_count
+
+
+@dataclass
+class SceneEstimate:
+    objects: list[EstimatedObject]
+    skipped: list[dict] = field(default_factory=list)
+    """{"segment", "category", "num_points", "reason"} of each segment left out."""
+    kept: list[int] = field(default_factory=list)
+    """Segment index of each object, in order."""
+
+
+def segments_of(segmentation: Segmentation) -> list[Segment]:
+    """The instances of a segmentation, each with its points."""
+    order = np.argsort(segmentation.instance, kind="stable")
+    bounds = np.searchsorted(segmentation.instance[order], np.arange(len(segmentation.instance_category) + 1))
+    segments = []
+    for m, category in enumerate(segmentation.instance_category):
+        if not 0 <= category < len(CATEGORY_NAMES):
+            raise ClutterShapeError(f"segmentation instance {m} has unknown category id {category}")
+        points = segmentation.points[order[bounds[m] : bounds[m + 1]]]
+        segments.append(Segment(m, CATEGORY_NAMES[int(category)], float(segmentation.instance_score[m]), points))
+    return segments
+
+
+def segmentation_from_truth(cloud: FusedCloud, categories: dict[int, str]) -> Segmentation:
+    """Ground-truth segmentation of a fused cloud: one instance per labelled inst_id (score 1)."""
+    ids = np.array(sorted(int(i) for i in np.unique(cloud.labels) if i >= 0), dtype=np.int64)
+    remap = np.full(int(cloud.labels.max(initial=-1)) + 2, -1, dtype=np.int64)
+    remap[ids] = np.arange(len(ids))
+    instance = np.where(cloud.labels >= 0, remap[np.maximum(cloud.labels, 0)], -1)
+    missing = [int(i) for i in ids if int(i) not in categories]
+    if missing:
+        raise ClutterShapeError(f"the masks show instances {missing} that scene_objects.json does not list")
+    instance_category = np.array([category_id(categories[int(i)]) for i in ids], dtype=np.int64)
+    category = np.where(instance >= 0, instance_category[np.maximum(instance, 0)] if len(ids) else -1, -1)
+    return Segmentation(cloud.points, instance, category, instance_category, np.ones(len(ids)))
+
+
+class ShapeEstimator:
+    """Estimates shapes with a trained regressor (default: the shipped model)."""
+
+    def __init__(
+        self,
+        model: Path | None = None,
+        deform_mode: DeformMode = "full",
+        config: EstimateConfig | None = None,
+        device: str = "cpu",
+    ):
+        if deform_mode not in DEFORM_MODES:
+            raise ClutterShapeError(f"--deform must be one of {', '.join(DEFORM_MODES)}, got {deform_mode!r}")
+        self.model = load_shape_model(model, device)
+        self.config = config or EstimateConfig()
+        self.mode = deform_mode
+        self.device = device
+        self.bank = self.model.bank(self.config.shape_points, self.config.seed)
+        self.fit_bank = self.model.bank(self.config.refine.samples, self.config.refine.seed)
+
+    def parameters(self, segments: list[Segment], poses: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """(k, 3) alpha and (k,) eps of each segment, in its canonical frame given by ``poses``."""
+        if self.mode == "none" or not segments:
+            return np.ones((len(segments), 3)), np.zeros(len(segments))
+        points = self.model.config.input_points
+        observed = np.stack(
+            [
+                fixed_count(
+                    transform_points(invert_transform(T), s.points), points, np.random.default_rng(self.config.seed)
+                )
+                for s, T in zip(segments, poses, strict=True)
+            ]
+        ).astype(np.float32)
+        template = torch.stack([self.bank.network_points[s.category] for s in segments])
+        category = torch.tensor([category_id(s.category) for s in segments])
+        with torch.no_grad():
+            outputs = self.model.network(
+                torch.from_numpy(observed).to(self.device), template.to(self.device), category.to(self.device)
+            )
+        scale, surface = outputs[self.mode]
+        if self.config.refine.steps:
+            observed_t = torch.from_numpy(observed).to(self.device)
+            for name in dict.fromkeys(s.category for s in segments):
+                rows = torch.tensor([i for i, s in enumerate(segments) if s.category == name], device=self.device)
+                fitted = refine_parameters(
+                    self.fit_bank,
+                    name,
+                    observed_t[rows],
+                    scale[rows],
+                    surface[rows],
+                    self.mode,
+                    self.config.refine,
+                    self.model.config.scale_range,
+                    self.model.config.surface_range,
+                )
+                scale, surface = scale.index_put((rows,), fitted[0]), surface.index_put((rows,), fitted[1])
+        return scale.double().cpu().numpy(), surface.double().cpu().numpy()
+
+    def estimate(self, segments: list[Segment], pose_source: PoseSource) -> SceneEstimate:
+        """Objects for the usable segments (renumbered 0..k-1), the others listed as skipped."""
+        result = SceneEstimate(objects=[])
+        usable, poses = [], []
+        for segment in segments:
+            if segment.category not in self.bank:
+                raise ClutterShapeError(f"the shape model has no template for category {segment.category!r}")
+            reason = None
+            if len(segment.points) < self.config.min_points:
+                reason = f"fewer than {self.config.min_points} points"
+            else:
+                pose = pose_source.pose(segment)
+                if pose is None:
+                    reason = f"no {pose_source.name} pose"
+            if reason is not None:
+                result.skipped.append(
+                    {
+                        "segment": segment.index,
+                        "category": segment.category,
+                        "num_points": len(segment.points),
+                        "reason": reason,
+                    }
+                )
+                continue
+            usable.append(segment)
+            poses.append(pose)
+        scale, surface = self.parameters(usable, poses)
+        for k, (segment, pose) in enumerate(zip(usable, poses, strict=True)):
+            a = torch.from_numpy(scale[k : k + 1]).float()
+            e = torch.from_numpy(surface[k : k + 1]).float()
+            vertices = deform(self.bank.vertices[segment.category], a, e)
+            samples = self.bank.samplers[segment.category](vertices)[0].numpy()
+            vertices = vertices[0].numpy()
+            result.objects.append(
+                EstimatedObject(
+                    id=k,
+                    category=segment.category,
+                    score=segment.score,
+                    num_points=len(segment.points),
+                    T_world_obj=pose,
+                    extent=vertices.max(axis=0) - vertices.min(axis=0),
+                    scale=tuple(float(v) for v in scale[k]),  # type: ignore[arg-type]
+                    surface=float(surface[k]),
+                    shape_points=transform_points(pose, samples).astype(np.float32),
+                    mesh_vertices=transform_points(pose, vertices),
+                    mesh_faces=self.bank.faces[segment.category].numpy(),
+                )
+            )
+            result.kept.append(segment.index)
+        return result
+
+
+def renumbered(segmentation: Segmentation, kept: list[int]) -> Segmentation:
+    """The segmentation restricted to the kept instances, numbered as the objects."""
+    remap = np.full(len(segmentation.instance_category) + 1, -1, dtype=np.int64)
+    remap[np.asarray(kept, dtype=np.int64)] = np.arange(len(kept))
+    instance = np.where(segmentation.instance >= 0, remap[np.maximum(segmentation.instance, 0)], -1)
+    kept_array = np.asarray(kept, dtype=np.int64)
+    return Segmentation(
+        points=segmentation.points,
+        instance=instance,
+        category=np.where(instance >= 0, segmentation.category, -1),
+        instance_category=segmentation.instance_category[kept_array],
+        instance_score=segmentation.instance_score[kept_array],
+    )

@@ -1,0 +1,66 @@
+"""Test-time fitting of the box-cage parameters to the observed points (beyond the paper).
+
+The regressor's estimate is a good start but shrinks eps towards zero (from a partial view
+eps is uncertain, and the mean is the safe guess). A few Adam steps then move the free
+parameters of the head (alpha and/or eps) so that the deformed template passes through the
+observed points: the loss is the mean squared distance from each observed point to the
+sampled surface (one-sided: the unseen side is not observed, so it must not pull), plus a
+prior that keeps the parameters near the network's estimate, which settles what the view
+does not show. Every learnt head is refined the same way, so Table I stays a fair comparison.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from clutter_shape.objects.categories import get_category
+from clutter_shape.shape.config import DeformMode, RefineFitConfig
+from clutter_shape.shape.regressor import TemplateBank, deformed_samples
+
+CM = 100.0
+
+
+def refine_parameters(
+    bank: TemplateBank,
+    category: str,
+    observed: torch.Tensor,
+    scale: torch.Tensor,
+    surface: torch.Tensor,
+    mode: DeformMode,
+    config: RefineFitConfig,
+    scale_range: tuple[float, float],
+    surface_range: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Refined (k, 3) alpha and (k,) eps for k instances of one category.
+
+    observed : (k, n, 3) observed points in the canonical frames (metres).
+    """
+    if mode == "none" or config.steps == 0:
+        return scale, surface
+    start_log, start_eps = scale.log().detach(), surface.detach()
+    log_alpha = start_log.clone().requires_grad_(mode in ("full", "scale"))
+    eps = start_eps.clone().requires_grad_(mode in ("full", "surface"))
+    free = [p for p in (log_alpha, eps) if p.requires_grad]
+    optimizer = torch.optim.Adam(free, lr=config.learning_rate)
+    symmetric = get_category(category).symmetric
+    generator = torch.Generator().manual_seed(config.seed)
+    observed_cm = observed * CM
+    for _ in range(config.steps):
+        alpha = log_alpha.exp()
+        if symmetric:
+            tied = 0.5 * (alpha[:, 0] + alpha[:, 1])
+            alpha = torch.stack([tied, tied, alpha[:, 2]], dim=1)
+        surface_points = deformed_samples(bank, category, alpha, eps, generator) * CM
+        fit = torch.cdist(observed_cm, surface_points).square().min(dim=2).values.mean(dim=1)
+        prior = (log_alpha - start_log).square().sum(dim=1) + (eps - start_eps).square()
+        loss = (fit + config.prior * prior).sum()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    with torch.no_grad():
+        low, high = torch.tensor(scale_range).log()
+        alpha = log_alpha.clamp(low, high).exp()
+        if symmetric:
+            tied = 0.5 * (alpha[:, 0] + alpha[:, 1])
+            alpha = torch.stack([tied, tied, alpha[:, 2]], dim=1)
+        return alpha.detach(), eps.clamp(-surface_range, surface_range).detach()

@@ -1,0 +1,210 @@
+"""Category templates: the mean shape of a category's training models.
+
+How the mean is taken (``build_template``):
+
+1. Every training model of the category is stretched per axis to the category's mean
+   bounding box. Sizes differ a lot inside a category (a tuna can and a coffee can), and
+   averaging unaligned shapes would blur thin walls away (cups of different radii have no
+   common wall); size is what the box-cage scale alpha restores later anyway.
+2. Each stretched model gets a signed distance field on a common grid: unsigned distance
+   to dense surface samples (cKDTree), negative inside. Near the surface the sign comes from
+   the nearest sample's face normal, farther away from a flood fill of the voxelised surface
+   (scan meshes with small holes still fill). Every surface is thickened to a shell of
+   ``TemplateConfig.shell`` cells, so walls thinner than a cell stay on the grid.
+3. The fields are averaged and the zero level set is extracted by marching cubes
+   (scikit-image) on a grid padded with empty cells, which makes the mesh watertight.
+4. The largest connected part is kept, simplified with manifold3d (which keeps it
+   watertight) to at most
+   ``max_vertices`` vertices and re-centred on its bounding box (the canonical origin).
+
+A category with one training model gets that model, remeshed the same way.
+``clutter-shape templates`` rebuilds the shipped set; scikit-image and manifold3d
+are only needed for that (``pip install clutter-shape[templates]``).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+from clutter_shape.atomic_io import atomic_write
+from clutter_shape.errors import ClutterShapeError
+from clutter_shape.objects.categories import CATEGORY_NAMES, category_id
+from clutter_shape.objects.library import ObjectLibrary
+from clutter_shape.shape.config import TemplateConfig
+
+SHIPPED_TEMPLATES = Path(__file__).parent / "data" / "templates"
+"""Templates of the built-in YCB library (made by ``clutter-shape templates``)."""
+INDEX = "templates.json"
+
+
+@dataclass(frozen=True, eq=False)
+class Template:
+    """A category's template mesh in the canonical frame (metres)."""
+
+    category: str
+    vertices: np.ndarray
+    """(n, 3) float32, bounding box centred on the origin."""
+    faces: np.ndarray
+    """(m, 3) int64."""
+
+    @property
+    def extent(self) -> np.ndarray:
+        return self.vertices.max(axis=0) - self.vertices.min(axis=0)
+
+    @property
+    def mesh(self) -> trimesh.Trimesh:
+        return trimesh.Trimesh(self.vertices, self.faces, process=False)
+
+
+def _signed_distance(
+    mesh: trimesh.Trimesh, grid: np.ndarray, shape: tuple[int, int, int], cell: float, config: TemplateConfig
+) -> np.ndarray:
+    """(G,) signed distance of the grid points to ``mesh``, thickened to a shell."""
+    samples, face_index = trimesh.sample.sample_surface(mesh, config.surface_samples, seed=config.seed)
+    normals = np.asarray(mesh.face_normals)[face_index]
+    distance, nearest = cKDTree(samples).query(grid, workers=-1)
+    near = distance < 2.0 * cell
+    inside_near = np.einsum("ij,ij->i", grid - samples[nearest], normals[nearest]) < 0
+    shell = (distance < cell).reshape(shape)
+    interior = (ndimage.binary_fill_holes(shell) & ~shell).reshape(-1)
+    inside = np.where(near, inside_near, interior)
+    signed = np.where(inside, -distance, distance)
+    return np.minimum(signed, distance - config.shell * cell)
+
+
+def _largest_component(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """Marching cubes leaves specks of a few vertices where the averaged field grazes zero."""
+    parts = mesh.split(only_watertight=False)
+    return max(parts, key=lambda part: len(part.vertices)) if len(parts) > 1 else mesh
+
+
+def _decimate(mesh: trimesh.Trimesh, max_vertices: int) -> trimesh.Trimesh:
+    """Simplify to at most ``max_vertices`` with manifold3d, which keeps the mesh watertight
+    (quadric edge collapse as in fast-simplification pinches edges at sharp rims). The
+    smallest tolerance that fits is taken."""
+    import manifold3d
+
+    if len(mesh.vertices) <= max_vertices:
+        return mesh
+    solid = manifold3d.Manifold(
+        manifold3d.Mesh(np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.uint32))
+    )
+    for tolerance in 1e-5 * 1.2 ** np.arange(40):  # vertex count is not monotonic in it: scan upwards
+        out = solid.simplify(float(tolerance)).to_mesh()
+        candidate = trimesh.Trimesh(np.asarray(out.vert_properties)[:, :3], np.asarray(out.tri_verts), process=True)
+        if 0 < len(candidate.vertices) <= max_vertices and candidate.is_watertight:
+            return candidate
+    raise ClutterShapeError(f"could not simplify a template to {max_vertices} watertight vertices")
+
+
+def build_template(category: str, meshes: list[trimesh.Trimesh], config: TemplateConfig | None = None) -> Template:
+    """The mean shape of ``meshes`` (canonical frames, bounding boxes centred), see module doc."""
+    from skimage.measure import marching_cubes
+
+    config = config or TemplateConfig()
+    if not meshes:
+        raise ClutterShapeError(f"category {category!r} has no training models to build a template from")
+    extents = np.array([m.extents for m in meshes])
+    mean_extent = extents.mean(axis=0)
+    cell = float(mean_extent.max()) / config.grid
+    pad = 3 + int(np.ceil(config.shell))
+    counts = np.ceil(mean_extent / cell).astype(int) + 2 * pad
+    origin = -0.5 * (counts - 1) * cell
+    axes = [origin[i] + cell * np.arange(counts[i]) for i in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    shape = tuple(int(c) for c in counts)
+    total = np.zeros(len(grid))
+    for mesh in meshes:
+        centred = np.asarray(mesh.vertices) - 0.5 * (mesh.bounds[0] + mesh.bounds[1])
+        stretched = trimesh.Trimesh(centred * (mean_extent / mesh.extents), mesh.faces, process=False)
+        total += _signed_distance(stretched, grid, shape, cell, config)
+    field = (total / len(meshes)).reshape(shape)
+    field[[0, -1], :, :] = field[:, [0, -1], :] = field[:, :, [0, -1]] = cell  # closed surfaces only
+    vertices, faces, _, _ = marching_cubes(field, level=0.0, spacing=(cell, cell, cell))
+    mesh = _decimate(_largest_component(trimesh.Trimesh(vertices + origin, faces, process=True)), config.max_vertices)
+    mesh.fix_normals()
+    vertices = np.asarray(mesh.vertices) - 0.5 * (mesh.bounds[0] + mesh.bounds[1])
+    return Template(category, vertices.astype(np.float32), np.asarray(mesh.faces, dtype=np.int64))
+
+
+def build_templates(
+    library: ObjectLibrary, config: TemplateConfig | None = None, categories: list[str] | None = None
+) -> tuple[dict[str, Template], dict[str, list[str]]]:
+    """Templates of every category with training models, and the model names behind each."""
+    sources: dict[str, list[str]] = {}
+    templates: dict[str, Template] = {}
+    for name in categories or CATEGORY_NAMES:
+        models = [m for m in library.models if m.category == name and m.split in ("train", "both")]
+        if not models:
+            continue
+        meshes = [library.mesh(m).trimesh for m in models]
+        templates[name] = build_template(name, meshes, config)
+        sources[name] = [m.name for m in models]
+    if not templates:
+        raise ClutterShapeError(f"library {library.name!r} has no training models")
+    return templates, sources
+
+
+def save_templates(folder: Path, templates: dict[str, Template], info: dict) -> None:
+    """``<category>.ply`` per template and ``templates.json`` (provenance, sizes). Other
+    categories already in ``folder`` are kept, so one category can be rebuilt alone."""
+    folder.mkdir(parents=True, exist_ok=True)
+    index = {"format": "clutter-shape-templates/1", **info, "templates": {}}
+    try:  # templates of categories not rebuilt now stay in the index
+        previous = json.loads((folder / INDEX).read_text())
+        index["templates"] = {k: v for k, v in previous["templates"].items() if k not in templates}
+        index["sources"] = {**previous.get("sources", {}), **info.get("sources", {})}
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        pass
+    for name, template in templates.items():
+        with atomic_write(folder / f"{name}.ply") as handle:
+            handle.write(template.mesh.export(file_type="ply"))
+        index["templates"][name] = {
+            "file": f"{name}.ply",
+            "vertices": len(template.vertices),
+            "faces": len(template.faces),
+            "extent": [round(float(e), 6) for e in template.extent],
+            "watertight": bool(template.mesh.is_watertight),
+        }
+    with atomic_write(folder / INDEX) as handle:
+        handle.write((json.dumps(index, indent=1) + "\n").encode())
+
+
+def load_templates(folder: Path | None = None) -> dict[str, Template]:
+    """Templates saved by ``save_templates`` (default: the shipped ones)."""
+    folder = Path(folder) if folder is not None else SHIPPED_TEMPLATES
+    try:
+        index = json.loads((folder / INDEX).read_text())
+        entries = index["templates"]
+    except FileNotFoundError:
+        raise ClutterShapeError(f"no templates at {folder} (missing {INDEX})") from None
+    except (json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise ClutterShapeError(f"{folder / INDEX} is not a template index: {exc}") from None
+    templates = {}
+    if not isinstance(entries, dict):
+        raise ClutterShapeError(f"{folder / INDEX}: 'templates' must map categories to files")
+    for name, entry in entries.items():
+        category_id(name)
+        try:
+            path = folder / entry["file"]
+        except (KeyError, TypeError):
+            raise ClutterShapeError(f"{folder / INDEX}: template {name!r} names no file") from None
+        try:
+            mesh = trimesh.load(path, file_type="ply", process=False, force="mesh")
+        except Exception as exc:  # trimesh raises many kinds for damaged files
+            raise ClutterShapeError(f"cannot read template {path}: {str(exc).splitlines()[0][:200]}") from None
+        if len(mesh.faces) == 0:
+            raise ClutterShapeError(f"template {path} has no triangles")
+        templates[name] = Template(name, np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.int64))
+    return templates
+
+
+def template_info(config: TemplateConfig, sources: dict[str, list[str]], library: ObjectLibrary) -> dict:
+    return {"library": {"name": library.name, "version": library.version}, "config": asdict(config), "sources": sources}

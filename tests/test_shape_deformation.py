@@ -1,0 +1,134 @@
+"""The torch box-cage deformation against the paper's equations, sampling and templates."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from clutter_shape.objects.categories import CATEGORY_NAMES
+from clutter_shape.objects.deformation import Deformation, deform_vertices
+from clutter_shape.objects.library import load_library
+from clutter_shape.shape.deform import SurfaceSampler, deform
+from clutter_shape.shape.templates import build_template, load_templates
+from clutter_shape.shape.train import chamfer
+
+
+def paper_deformation(v: np.ndarray, alpha: np.ndarray, eps: float) -> np.ndarray:
+    """F_sur(F_sca(V)) written out from the paper's equations, vertex by vertex."""
+    scaled = np.array([[alpha[0] * x, alpha[1] * y, alpha[2] * z] for x, y, z in v])
+    z_low, z_high = scaled[:, 2].min(), scaled[:, 2].max()
+    out = []
+    for x, y, z in scaled:
+        t = eps * (z - z_low) / (z_high - z_low)
+        out.append([x + t * x, y + t * y, z])
+    out = np.array(out)
+    return out - 0.5 * (out.min(axis=0) + out.max(axis=0))  # the canonical origin is the box centre
+
+
+def test_torch_deformation_follows_the_equations_and_the_simulator():
+    rng = np.random.default_rng(0)
+    vertices = rng.uniform(-0.05, 0.05, (200, 3))
+    alpha, eps = np.array([1.2, 0.8, 1.1]), 0.2
+    expected = paper_deformation(vertices, alpha, eps)
+    got = deform(torch.from_numpy(vertices), torch.from_numpy(alpha[None]), torch.tensor([eps]))[0].numpy()
+    assert np.allclose(got, expected, atol=1e-12)
+    simulator, _ = deform_vertices(vertices, Deformation(scale=tuple(alpha), surface=eps))
+    assert np.allclose(got, simulator, atol=1e-12)
+    # eps widens the top face by (1 + eps) and leaves the bottom face alone.
+    flat = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float) * 0.05
+    top = deform(torch.from_numpy(flat), torch.ones(1, 3, dtype=torch.float64), torch.tensor([0.5]))[0].numpy()
+    assert np.allclose(np.ptp(top[flat[:, 2] > 0, 0]), 1.5 * np.ptp(top[flat[:, 2] < 0, 0]))
+
+
+@pytest.fixture(scope="module")
+def mug():
+    return load_templates()["mug"]
+
+
+def test_samples_are_uniform_on_the_deformed_mesh(mug):
+    sampler = SurfaceSampler(torch.from_numpy(mug.faces), 20000, seed=1)
+    vertices = deform(torch.from_numpy(mug.vertices).double(), torch.tensor([[1.0, 1.0, 1.0]]), torch.tensor([0.8]))
+    points = sampler(vertices)[0].numpy()
+    mesh = trimesh.Trimesh(vertices[0].numpy(), mug.faces, process=False)
+    upper = mesh.triangles_center[:, 2] > 0
+    area_share = mesh.area_faces[upper].sum() / mesh.area
+    assert abs(np.mean(points[:, 2] > 0) - area_share) < 0.02  # F_sur enlarged the top: samples follow
+    assert np.all(np.isfinite(points))
+
+
+def test_gradients_recover_a_deformation(mug):
+    """Fit alpha and eps by gradient descent on the chamfer distance to a deformed template:
+    the gradients through the fixed barycentric samples lead back to the true parameters."""
+    faces = torch.from_numpy(mug.faces)
+    template = torch.from_numpy(mug.vertices)
+    truth = SurfaceSampler(faces, 2048, seed=5)(deform(template, torch.tensor([[1.3, 0.8, 1.1]]), torch.tensor([0.2])))
+    log_alpha = torch.zeros(1, 3, requires_grad=True)
+    eps = torch.zeros(1, requires_grad=True)
+    sampler = SurfaceSampler(faces, 1024, seed=0)
+    optimizer = torch.optim.Adam([log_alpha, eps], lr=0.02)
+    for _ in range(250):
+        loss = chamfer(sampler(deform(template, log_alpha.exp(), eps)) * 100, truth * 100).mean()
+        optimizer.zero_grad()
+        loss.backward()
+        assert (log_alpha.grad.abs().min() > 0 and eps.grad.abs() > 0) or loss < 1e-3
+        optimizer.step()
+    assert np.allclose(log_alpha.exp().detach().numpy(), [1.3, 0.8, 1.1], atol=0.03)
+    assert abs(float(eps.detach()) - 0.2) < 0.03
+
+
+def test_shipped_templates_are_watertight_means_of_the_training_models():
+    templates = load_templates()
+    library = load_library()
+    assert set(templates) == set(CATEGORY_NAMES)
+    for name, template in templates.items():
+        mesh = template.mesh
+        assert mesh.is_watertight and len(template.vertices) <= 2000, name
+        assert np.allclose(mesh.bounds.sum(axis=0), 0, atol=1e-6), name  # centred bounding box
+        training = [m for m in library.models if m.category == name and m.split in ("train", "both")]
+        mean_extent = np.mean([library.mesh(m).extent for m in training], axis=0)
+        assert np.allclose(template.extent, mean_extent, rtol=0.12, atol=0.002), (name, template.extent, mean_extent)
+
+
+def test_template_of_two_boxes_and_of_two_thin_tubes():
+    small, large = trimesh.creation.box((0.06, 0.04, 0.02)), trimesh.creation.box((0.10, 0.06, 0.04))
+    box = build_template("box", [small, large])
+    assert box.mesh.is_watertight
+    assert np.allclose(box.extent, [0.08, 0.05, 0.03], atol=0.002)
+    assert box.mesh.volume == pytest.approx(0.08 * 0.05 * 0.03, rel=0.12)
+    # Walls 2 mm thick at radii 3 and 4 cm: stretched to the mean box first, they line up,
+    # so the mean keeps a thin open tube (a hole through it: Euler characteristic 0).
+    tubes = [trimesh.creation.annulus(r_min=r - 0.002, r_max=r, height=0.06) for r in (0.03, 0.04)]
+    tube = build_template("cup", tubes)
+    assert tube.mesh.is_watertight and tube.mesh.euler_number == 0
+    assert np.allclose(tube.extent, [0.07, 0.07, 0.06], atol=0.004)  # the shell adds about a cell
+    radii = np.linalg.norm(tube.vertices[:, :2], axis=1)
+    assert radii.min() > 0.030  # hollow: no vertex near the axis
+
+
+def test_refinement_fits_the_observed_side(mug):
+    """Test-time fitting from the undeformed template towards a deformed mug seen from one
+    side only: the fitted shape is closer to the whole true shape than the start, and the
+    prior keeps a zero-step fit where it started."""
+    from clutter_shape.shape.config import RefineFitConfig
+    from clutter_shape.shape.refine import refine_parameters
+    from clutter_shape.shape.regressor import TemplateBank
+
+    bank = TemplateBank({"mug": mug}, 64, 512)
+    template = torch.from_numpy(mug.vertices)
+    truth = SurfaceSampler(torch.from_numpy(mug.faces), 4096, seed=3)(
+        deform(template, torch.tensor([[1.2, 0.9, 1.1]]), torch.tensor([0.2]))
+    )
+    seen = truth[:, truth[0, :, 1] < 0][:, :400]  # the half facing the camera
+    start = torch.ones(1, 3), torch.zeros(1)
+    config = RefineFitConfig(steps=40, learning_rate=0.04, prior=0.1)
+    alpha, eps = refine_parameters(bank, "mug", seen, *start, "full", config, (1 / 3, 3.0), 0.5)
+    before = chamfer(SurfaceSampler(torch.from_numpy(mug.faces), 4096)(deform(template, *start)) * 100, truth * 100)
+    after = chamfer(SurfaceSampler(torch.from_numpy(mug.faces), 4096)(deform(template, alpha, eps)) * 100, truth * 100)
+    assert float(after) < 0.5 * float(before)
+    assert float(eps) > 0.05  # the top face grew, as it did in the truth
+    same = refine_parameters(bank, "mug", seen, *start, "full", RefineFitConfig(steps=0), (1 / 3, 3.0), 0.5)
+    assert torch.equal(same[0], start[0]) and torch.equal(same[1], start[1])
+    scale_only = refine_parameters(bank, "mug", seen, *start, "scale", config, (1 / 3, 3.0), 0.5)
+    assert float(scale_only[1]) == 0.0  # the scale head never touches eps
