@@ -13,6 +13,7 @@ import torch
 
 from clutter_shape.atomic_io import atomic_write
 from clutter_shape.errors import ClutterShapeError
+from clutter_shape.objects.categories import CATEGORY_NAMES
 
 
 def cpu_state(module: torch.nn.Module) -> dict:
@@ -129,3 +130,22 @@ def one_cycle(
         optimizer, max_lr=learning_rate, total_steps=total_steps, pct_start=0.1
     )
     return optimizer, scheduler
+
+
+def read_model_file(path: Path, file_format: str, kind: str = "model file") -> dict:
+    """The checked payload of a model file: readable with ``weights_only=True`` (a model file
+    cannot run code), of ``file_format``, trained on a prefix of today's category list.
+    ``kind`` names the file in error messages."""
+    path = Path(path)
+    if not path.is_file():
+        raise ClutterShapeError(f"{kind} not found: {path}")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many kinds for damaged files
+        raise ClutterShapeError(f"cannot read {kind} {path}: {str(exc).splitlines()[0][:200]}") from None
+    if not isinstance(payload, dict) or payload.get("format") != file_format:
+        raise ClutterShapeError(f"{path} is not a {file_format} model file")
+    categories = payload.get("categories")
+    if not isinstance(categories, list) or categories != list(CATEGORY_NAMES[: len(categories)]):
+        raise ClutterShapeError(f"{path} was trained on other categories: {categories}")
+    return payload

@@ -9,14 +9,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-import torch
-
 from clutter_shape.errors import ClutterShapeError
 from clutter_shape.objects.categories import CATEGORY_NAMES
 from clutter_shape.segmentation.config import PointSegConfig
 from clutter_shape.segmentation.pointnet import PointSegNet
 from clutter_shape.segmentation.refine import ProposalNet
-from clutter_shape.torch_io import check_device, cpu_state, save_torch
+from clutter_shape.torch_io import check_device, cpu_state, read_model_file, save_torch
 
 FORMAT = "clutter-shape-segmentation/1"
 SHIPPED_POINT_MODEL = Path(__file__).parent / "data" / "point_segmentation.pt"
@@ -52,16 +50,7 @@ def load_model(path: Path, device: str = "cpu") -> PointModel:
     """The networks of a model file, in eval mode on ``device``."""
     check_device(device)
     path = Path(path)
-    if not path.is_file():
-        raise ClutterShapeError(f"model file not found: {path}")
-    try:
-        payload = torch.load(path, map_location=device, weights_only=True)
-    except Exception as exc:  # torch raises many kinds for damaged files
-        raise ClutterShapeError(f"cannot read model file {path}: {str(exc).splitlines()[0][:200]}") from None
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        raise ClutterShapeError(f"{path} is not a {FORMAT} model file")
-    if payload.get("categories") != list(CATEGORY_NAMES[: len(payload.get("categories", []))]):
-        raise ClutterShapeError(f"{path} was trained on other categories: {payload.get('categories')}")
+    payload = read_model_file(path, FORMAT)
     try:
         config = PointSegConfig.from_json(payload["config"])
         network = PointSegNet(config.network, len(payload["categories"]))

@@ -17,7 +17,7 @@ from clutter_shape.objects.categories import CATEGORY_NAMES
 from clutter_shape.shape.config import RegressorConfig
 from clutter_shape.shape.regressor import ShapeRegressor, TemplateBank
 from clutter_shape.shape.templates import Template
-from clutter_shape.torch_io import check_device, cpu_state, save_torch
+from clutter_shape.torch_io import check_device, cpu_state, read_model_file, save_torch
 
 FORMAT = "clutter-shape-shape/1"
 SHIPPED_SHAPE_MODEL = Path(__file__).parent / "data" / "shape_regressor.pt"
@@ -56,17 +56,8 @@ def load_shape_model(path: Path | None = None, device: str = "cpu") -> ShapeMode
     """The regressor of a model file (default: the shipped one), in eval mode on ``device``."""
     check_device(device)
     path = Path(path) if path is not None else SHIPPED_SHAPE_MODEL
-    if not path.is_file():
-        raise ClutterShapeError(f"shape model file not found: {path}")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises many kinds for damaged files
-        raise ClutterShapeError(f"cannot read shape model {path}: {str(exc).splitlines()[0][:200]}") from None
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        raise ClutterShapeError(f"{path} is not a {FORMAT} model file")
-    categories = payload.get("categories", [])
-    if categories != list(CATEGORY_NAMES[: len(categories)]):
-        raise ClutterShapeError(f"{path} was trained on other categories: {categories}")
+    payload = read_model_file(path, FORMAT, "shape model")
+    categories = payload["categories"]
     try:
         config = RegressorConfig.from_json(payload["config"])
         templates = {

@@ -6,13 +6,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-import torch
-
 from clutter_shape.errors import ClutterShapeError
 from clutter_shape.objects.categories import CATEGORY_NAMES
 from clutter_shape.segmentation.rgb.config import RGBSegConfig
 from clutter_shape.segmentation.rgb.network import ImageInstanceNet
-from clutter_shape.torch_io import check_device, cpu_state, save_torch
+from clutter_shape.torch_io import check_device, cpu_state, read_model_file, save_torch
 
 FORMAT = "clutter-shape-rgb-segmentation/1"
 SHIPPED_RGB_MODEL = Path(__file__).parent.parent / "data" / "rgb_segmentation.pt"
@@ -46,17 +44,8 @@ def load_rgb_model(path: Path | None = None, device: str = "cpu") -> RGBModel:
             "and pass --model MODEL"
         )
     path = Path(path) if path is not None else SHIPPED_RGB_MODEL
-    if not path.is_file():
-        raise ClutterShapeError(f"model file not found: {path}")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises many kinds for damaged files
-        raise ClutterShapeError(f"cannot read model file {path}: {str(exc).splitlines()[0][:200]}") from None
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        raise ClutterShapeError(f"{path} is not a {FORMAT} model file")
-    categories = payload.get("categories", [])
-    if categories != list(CATEGORY_NAMES[: len(categories)]):
-        raise ClutterShapeError(f"{path} was trained on other categories: {categories}")
+    payload = read_model_file(path, FORMAT)
+    categories = payload["categories"]
     try:
         config = RGBSegConfig.from_json(payload["config"])
         network = ImageInstanceNet(config.network, len(categories))
