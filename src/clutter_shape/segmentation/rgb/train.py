@@ -33,7 +33,7 @@ from clutter_shape.torch_io import (
     training_state,
 )
 
-THRESHOLDS = (2.5e-5, 5e-5, 1e-4, 2e-4, 4e-4, 8e-4, 1.6e-3)
+THRESHOLDS = (2.5e-5, 5e-5, 1e-4, 2e-4, 4e-4, 8e-4, 1.6e-3, 3.2e-3, 6.4e-3)
 """Candidate merging thresholds h (chamfer distance, m^2) tried on the validation scenes."""
 
 
