@@ -1,6 +1,6 @@
 """Time of `clutter-shape estimate` per object and per scene (ground-truth segmentation, known pose).
 
-    python benchmarks/estimate.py data/test_hard [--model FILE] [--scenes 10] [--deform full] [--device cpu]
+    python benchmarks/estimate.py data/test_hard [--model FILE] [--scenes 10] [--deform full] [--refine-steps 8]
 
 For each scene the instances are taken from the ground-truth masks of the fused cloud
 (read + fuse is timed apart, as `segment` does it too), then each is estimated as the command
@@ -15,6 +15,7 @@ import argparse
 import resource
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,7 @@ import numpy as np
 from clutter_shape.dataset.reader import load_scene, scene_dirs
 from clutter_shape.dataset.shape_predictions import save_estimates
 from clutter_shape.geometry.pointcloud import fuse_scene
+from clutter_shape.shape.config import EstimateConfig
 from clutter_shape.shape.estimate import ShapeEstimator, renumbered, segmentation_from_truth, segments_of
 from clutter_shape.shape.pose import KnownPose
 
@@ -32,10 +34,13 @@ def main() -> None:
     parser.add_argument("--model", type=Path, help="default: the shipped model")
     parser.add_argument("--scenes", type=int, default=10)
     parser.add_argument("--deform", default="full", choices=("full", "scale", "surface", "none"))
+    parser.add_argument("--refine-steps", type=int, default=EstimateConfig().refine.steps)
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args()
 
-    estimator = ShapeEstimator(args.model, args.deform, device=args.device)
+    defaults = EstimateConfig()
+    config = replace(defaults, refine=replace(defaults.refine, steps=args.refine_steps))
+    estimator = ShapeEstimator(args.model, args.deform, config, device=args.device)
     dirs = scene_dirs(args.split)[: args.scenes + 1]
     if len(dirs) < 2:
         raise SystemExit(f"{args.split}: need at least 2 scenes (the first one only warms up)")
@@ -63,7 +68,10 @@ def main() -> None:
     fusion, estimate, write, objects = (np.array(c, dtype=float) for c in zip(*rows, strict=True))
     per_object = estimate / np.maximum(objects, 1)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
-    print(f"{len(rows)} scenes of {args.split}, {objects.mean():.1f} objects on average, --deform {args.deform}")
+    print(
+        f"{len(rows)} scenes of {args.split}, {objects.mean():.1f} objects on average, --deform {args.deform}, "
+        f"--refine-steps {args.refine_steps}"
+    )
     print(
         f"estimation per object: {1000 * per_object.mean():.1f} ms mean, {1000 * per_object.max():.1f} ms worst scene"
     )
