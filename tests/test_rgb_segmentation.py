@@ -7,19 +7,33 @@ import json
 import numpy as np
 import pytest
 import torch
+from PIL import Image
+from scipy import ndimage
 
 from clutter_shape.cli.main import main
 from clutter_shape.dataset.predictions import load_segmentation, load_view_masks
 from clutter_shape.dataset.reader import load_scene
 from clutter_shape.objects.categories import CATEGORY_NAMES
-from clutter_shape.segmentation.rgb.config import DetectConfig, ImageNetConfig, ImageTrainConfig, RGBSegConfig
-from clutter_shape.segmentation.rgb.data import network_input, scene_view_images
+from clutter_shape.segmentation.rgb.config import (
+    DetectConfig,
+    ImageNetConfig,
+    ImageTrainConfig,
+    MergeConfig,
+    RGBSegConfig,
+)
+from clutter_shape.segmentation.rgb.data import depth_normals, network_input, scene_view_images
 from clutter_shape.segmentation.rgb.detect import detect, fast_nms
-from clutter_shape.segmentation.rgb.merge import Partition, merge_partitions, segmentation_from_partitions
+from clutter_shape.segmentation.rgb.merge import (
+    Partition,
+    eroded_labels,
+    grow_instances,
+    merge_partitions,
+    segmentation_from_partitions,
+)
 from clutter_shape.segmentation.rgb.model_io import load_rgb_model, save_rgb_model
 from clutter_shape.segmentation.rgb.network import ImageInstanceNet
 from clutter_shape.segmentation.rgb.targets import build_targets, losses
-from clutter_shape.segmentation.rgb.train import train_rgb_segmentation
+from clutter_shape.segmentation.rgb.train import EROSIONS, THRESHOLDS, hue_rotation, train_rgb_segmentation
 
 SMALL = RGBSegConfig(network=ImageNetConfig(channels=(8, 8, 16, 16, 16), fpn=16, prototypes=4))
 
@@ -68,7 +82,7 @@ def test_detect_assembles_cropped_masks_and_suppresses_duplicates():
     outputs = {"prototypes": prototypes, "heatmap": heatmap, "box": box, "coefficients": coefficients}
     found = detect(outputs, 0, DetectConfig(), (240, 320))
     assert list(found.category) == [2] and found.score[0] > 0.99
-    rows, cols = np.nonzero(found.masks[0])
+    rows, cols = np.nonzero(found.mask(0))
     assert abs(rows.min() - 40) <= 2 and abs(rows.max() - 119) <= 2
     assert abs(cols.min() - 80) <= 2 and abs(cols.max() - 159) <= 2  # the far blob is cut off
     masks = torch.zeros(3, 10, 10, dtype=torch.bool)
@@ -94,9 +108,38 @@ def test_merging_unites_views_of_one_object_only():
     groups = sorted((p.category, sorted(p.views), len(p.points)) for p in merged)
     assert groups == [(3, [0, 1], 300), (3, [1, 2], 300), (5, [0], 150)]
     assert len(merge_partitions(points, parts, threshold=1e-9)) == 5  # h below every distance
-    segmentation = segmentation_from_partitions(points, merged, num_views=3, min_points=20)
+    across = merge_partitions(points, parts, threshold=2e-4, across_categories=True)
+    # Now the category-5 mask of view 0 joins b too; b keeps category 3 (scores 0.8 + 0.6 > 0.5).
+    assert sorted((p.category, sorted(p.views), len(p.points)) for p in across) == [
+        (3, [0, 1], 300),
+        (3, [0, 1, 2], 300),
+    ]
+    segmentation = segmentation_from_partitions(points, merged, num_views=3, config=MergeConfig(grow_radius=0))
     assert len(segmentation.instance_category) == 2  # the category-5 partition lost its points to b
     assert np.all(segmentation.instance >= 0)
+
+
+def test_label_erosion_matches_eroding_every_mask():
+    rng = np.random.default_rng(1)
+    labels = ndimage.zoom(rng.integers(-1, 4, (12, 16)), 5, order=0)  # blocks of 4 masks and background
+    structure = ndimage.generate_binary_structure(2, 1)
+    for erosion in (1, 2, 3):
+        eroded = eroded_labels(labels, erosion)
+        for m in range(4):
+            expected = ndimage.binary_erosion(labels == m, structure, iterations=erosion)
+            assert np.array_equal(eroded == m, expected), (erosion, m)
+
+
+def test_growing_labels_unclaimed_points_along_the_surface_only():
+    # Two rows of points 5 mm apart: a (x < 0.1) and b (x >= 0.2), with a 10 cm gap.
+    x = np.concatenate([np.arange(0, 0.1, 0.005), np.arange(0.2, 0.3, 0.005)])
+    points = np.stack([x, np.zeros_like(x), np.zeros_like(x)], 1)
+    instance = np.full(len(x), -1)
+    instance[:5] = 0  # the masks covered only the first points of a
+    grown = grow_instances(points, instance, radius=0.006, rounds=3)
+    assert np.array_equal(np.flatnonzero(grown == 0), np.arange(8))  # three 5 mm steps, no more
+    assert np.all(grow_instances(points, instance, radius=0.006, rounds=100)[20:] == -1)  # b is out of reach
+    assert np.array_equal(grow_instances(points, instance, radius=0, rounds=3), instance)
 
 
 def test_segment_rgb_writes_segmentation_and_view_masks(ten_object_dataset, untrained_model, tmp_path):
@@ -115,15 +158,27 @@ def test_segment_rgb_writes_segmentation_and_view_masks(ten_object_dataset, untr
     assert main(["evaluate", str(split), "--pred", str(tmp_path / "rgb"), "--json", str(report), "--quiet"]) == 0
     figures = json.loads(report.read_text())
     assert 0.0 <= figures["view_masks"]["rgb"]["test"]["mAP"] <= 1.0
+    picture = tmp_path / "masks.png"
+    scene_args = [str(split / "000000"), "--masks", str(out / "000000"), "--tile-width", "160"]
+    assert main(["preview", *scene_args, "--out", str(picture)]) == 0
+    with Image.open(picture) as image:
+        assert image.size == (3 * 160, 2 * 120)  # five views and the merged cloud
+    assert main(["preview", *scene_args, "--pred", str(out / "000000"), "--out", str(picture)]) != 0  # one picture
 
 
 def test_training_runs_tunes_h_and_resumes(tiny_dataset, tmp_path):
     config = ImageTrainConfig(epochs=1, batch_size=4, max_train_scenes=2, val_scenes=1)
     first = train_rgb_segmentation(tiny_dataset, tmp_path / "a.pt", config, SMALL, progress=False)
     assert [h["epoch"] for h in first["history"]] == [1]
-    assert first["chamfer_threshold"] in [float(k) for k in first["threshold_tuning"]]
+    tried = first["merge_tuning"].values()
+    assert len(tried) == len(EROSIONS) * 2 * len(THRESHOLDS)  # both category rules
+    best = max(tried, key=lambda r: (r["mAP"], r["AP50"]))
+    chosen = (first["erosion"], first["across_categories"], first["chamfer_threshold"])
+    assert chosen == (best["erosion"], best["across_categories"], best["h"])
     model = load_rgb_model(tmp_path / "a.pt")
     assert model.config.merge.chamfer_threshold == first["chamfer_threshold"]
+    assert model.config.merge.erosion == first["erosion"]
+    assert model.config.merge.across_categories == first["across_categories"]
     second = train_rgb_segmentation(tiny_dataset, tmp_path / "b.pt", config, SMALL, progress=False)
     again = load_rgb_model(tmp_path / "b.pt").network
     for (name, a), (_, b) in zip(model.network.state_dict().items(), again.state_dict().items(), strict=True):
@@ -131,3 +186,54 @@ def test_training_runs_tunes_h_and_resumes(tiny_dataset, tmp_path):
     assert second["history"] == first["history"]
     resumed = train_rgb_segmentation(tiny_dataset, tmp_path / "a.pt", config, SMALL, progress=False)
     assert resumed["history"] == first["history"]
+
+
+def test_hue_rotation_keeps_grey_and_brightness_and_turns_colours():
+    rng = np.random.default_rng(2)
+    colours = rng.uniform(0, 255, (50, 3))
+    turned = colours @ hue_rotation(2.0).T
+    luma = np.array([0.299, 0.587, 0.114])
+    assert np.allclose(turned @ luma, colours @ luma)
+    assert np.allclose(np.full(3, 90.0) @ hue_rotation(2.0).T, 90.0)
+    assert np.allclose(colours @ hue_rotation(0.0).T, colours)
+    assert np.abs(turned - colours).max() > 50  # saturated colours do change
+
+
+def test_depth_normals_of_a_tilted_plane_and_around_holes():
+    cols = np.mgrid[0:24, 0:32][1].astype(np.float32)
+    depth = torch.from_numpy(0.6 + 0.002 * cols)[None, None]  # slopes away along u: 2 mm a pixel
+    depth[0, 0, 10, 10] = 0.0  # one missing measurement
+    normals = depth_normals(depth, torch.tensor([300.0]))[0]
+    expected = np.array([-0.002 * 300 / 0.62, 0.0, 1.0])
+    expected /= np.linalg.norm(expected)
+    assert np.allclose(normals[:, 5, 10].numpy(), expected, atol=0.01)  # u = 10: z = 0.62
+    assert torch.all(normals[:, 9:12, 9:12] == 0)  # the hole and its neighbours have no normal
+    assert torch.allclose(normals.norm(dim=0)[0:8, 0:8], torch.ones(8, 8))
+    flat = depth_normals(torch.full((1, 1, 8, 8), 0.7), torch.tensor([300.0]))[0]
+    assert torch.allclose(flat, torch.tensor([0.0, 0.0, 1.0])[:, None, None].expand(3, 8, 8))
+
+
+def test_the_shipped_model_segments_a_fresh_scene(ten_object_scene):
+    """The model `segment --method rgb` uses by default, trained by `train segmentation
+    --method rgb` (README), finds the objects of a fresh 10-object scene of held-out
+    instances. Category-blind AP50, as categories of unseen instances are the hard part
+    (the real figures come from `evaluate`)."""
+    from clutter_shape.evaluation.segmentation_ap import SceneInstances, segmentation_ap
+    from clutter_shape.geometry.pointcloud import fuse_scene
+    from clutter_shape.segmentation.rgb.model_io import SHIPPED_RGB_MODEL
+    from clutter_shape.segmentation.rgb.predict import RGBSegmenter
+
+    assert SHIPPED_RGB_MODEL.is_file() and SHIPPED_RGB_MODEL.stat().st_size < 8e6
+    segmenter = RGBSegmenter()
+    assert segmenter.model.training["train_scenes"] >= 100
+    scene = load_scene(ten_object_scene)
+    cloud = fuse_scene(scene)
+    found = segmenter.segment(scene, cloud.points)
+    blind = SceneInstances(
+        cloud.labels,
+        {o.inst_id: 0 for o in scene.objects},
+        found.instance,
+        np.zeros_like(found.instance_category),
+        found.instance_score,
+    )
+    assert segmentation_ap([blind], ["object"]).AP50 > 0.5

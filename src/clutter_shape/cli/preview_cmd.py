@@ -1,9 +1,11 @@
-"""``clutter-shape preview``: a picture of a scene's views and fused cloud."""
+"""``clutter-shape preview``: a picture of a scene's views and fused cloud, its predicted masks, or its shapes."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
+
+from PIL import Image
 
 from clutter_shape.dataset.files import atomic_write
 from clutter_shape.dataset.reader import load_scene
@@ -27,6 +29,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         type=Path,
         help="prediction folder with objects.json: draw the observed cloud, estimated and true shapes instead",
     )
+    parser.add_argument(
+        "--masks",
+        type=Path,
+        help="prediction folder of segment --method rgb (view_masks.npz, segmentation.npz): draw the masks "
+        "over every view and the merged cloud by instance instead",
+    )
     parser.set_defaults(run=run)
 
 
@@ -37,7 +45,19 @@ def run(args: argparse.Namespace) -> int:
         raise ClutterShapeError(f"--out must name a .png file, got {args.out}")
     if args.out.is_dir():
         raise ClutterShapeError(f"--out {args.out} is a folder; name a .png file")
+    if args.pred is not None and args.masks is not None:
+        raise ClutterShapeError("--pred and --masks draw different pictures; give one")
     scene = load_scene(args.scene)
+    if args.masks is not None:
+        from clutter_shape.dataset.predictions import load_segmentation, load_view_masks
+        from clutter_shape.objects.categories import CATEGORY_NAMES
+        from clutter_shape.viz.preview import masks_image
+
+        masks = load_view_masks(args.masks)
+        if masks.labels.shape != (len(scene.views), scene.views[0].camera.height, scene.views[0].camera.width):
+            raise ClutterShapeError(f"{args.masks}: view_masks.npz does not match the views of {args.scene}")
+        image = masks_image(scene, masks, load_segmentation(args.masks, len(CATEGORY_NAMES)), args.tile_width)
+        return _write(args, image, f"{len(scene.views)} views with {len(masks.category)} masks")
     cloud = fuse_scene(scene)
     if args.pred is not None:
         from clutter_shape.dataset.shape_predictions import load_estimates
@@ -48,8 +68,12 @@ def run(args: argparse.Namespace) -> int:
         image = shapes_image(scene, cloud, load_estimates(args.pred), args.tile_width)
     else:
         image = preview_image(scene, cloud, args.tile_width)
+    return _write(args, image, f"{len(scene.views)} views, fused cloud of {len(cloud)} points")
+
+
+def _write(args: argparse.Namespace, image: Image.Image, summary: str) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_write(args.out) as handle:
         image.save(handle, format="PNG")
-    print(f"{args.out}: {len(scene.views)} views, fused cloud of {len(cloud)} points")
+    print(f"{args.out}: {summary}")
     return 0

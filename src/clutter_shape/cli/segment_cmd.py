@@ -32,18 +32,26 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", type=Path, required=True, help="prediction folder")
     parser.add_argument("--model", type=Path, help="model file (default: the shipped model of the method)")
     parser.add_argument("--device", default="cpu")
+    parser.add_argument(
+        "--merge-categories",
+        choices=("one", "any"),
+        help="rgb: unite close partitions of one category only (the paper's equation) or of any, the union "
+        "taking the category its masks' scores favour (default: the model's, tuned on validation)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(run=run)
 
 
-def _segmenter(method: str, model: Path | None, device: str) -> Callable[[SceneData, FusedCloud, Path], Segmentation]:
+def _segmenter(args: argparse.Namespace) -> Callable[[SceneData, FusedCloud, Path], Segmentation]:
     """The method's segmentation of a scene and its fused cloud; an image method also writes
     its per-view masks into the prediction folder."""
-    if method == "rgb":
+    if args.method == "rgb":
         from clutter_shape.segmentation.rgb.detect import mask_set
         from clutter_shape.segmentation.rgb.predict import RGBSegmenter
 
-        rgb = RGBSegmenter(model, device)
+        rgb = RGBSegmenter(args.model, args.device)
+        if args.merge_categories is not None:
+            rgb = rgb.with_merge(across_categories=args.merge_categories == "any")
 
         def segment_rgb(scene: SceneData, cloud: FusedCloud, pred_dir: Path) -> Segmentation:
             masks = rgb.view_masks(scene)
@@ -54,12 +62,13 @@ def _segmenter(method: str, model: Path | None, device: str) -> Callable[[SceneD
         return segment_rgb
     from clutter_shape.segmentation.predict import PointSegmenter
 
-    point = PointSegmenter(model, device)
+    point = PointSegmenter(args.model, args.device)
     return lambda scene, cloud, pred_dir: point.segment(cloud)
 
 
 def run(args: argparse.Namespace) -> int:
-
+    if args.merge_categories is not None and args.method != "rgb":
+        raise ClutterShapeError("--merge-categories belongs to --method rgb")
     if (args.scene / layout.SCENE_CAMERA).is_file():
         jobs = [(args.scene, args.out)]
     elif args.scene.is_dir():
@@ -69,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
         jobs = [(s, p) for s, p in jobs if not (p / SEGMENTATION).is_file()]
     else:
         raise ClutterShapeError(f"scene folder not found: {args.scene}")
-    segment = _segmenter(args.method, args.model, args.device)
+    segment = _segmenter(args)
     for scene_dir, pred_dir in tqdm(jobs, desc="segment", unit="scene", disable=args.quiet or len(jobs) < 2):
         scene = load_scene(scene_dir)
         segmentation = segment(scene, fuse_scene(scene, with_labels=False), pred_dir)

@@ -105,9 +105,13 @@ def _train_rgb(args: argparse.Namespace) -> int:
         args.dataset, args.out, _with_options(ImageTrainConfig(), args), progress=not args.quiet
     )
     final = training["final_val"]
+    after = training["resumed_after_epoch"]
+    resumed = f" (this run resumed after epoch {after})" if after else ""
     print(
         f"{args.out}: {training['train_views']} views of {training['train_scenes']} scenes, "
-        f"{len(training['history'])} epochs in {training['seconds'] / 60:.1f} min; "
+        f"{len(training['history'])} epochs in {training['seconds'] / 60:.1f} min"
+        f"{resumed}; "
+        f"erosion {training['erosion']} px, {'any' if training['across_categories'] else 'one'} category, "
         f"h = {training['chamfer_threshold']:g} m^2; "
         f"val mAP {100 * final['mAP']:.1f}, AP50 {100 * final['AP50']:.1f} (2D mask mAP {100 * final['mask_mAP']:.1f})"
     )

@@ -1,13 +1,16 @@
-"""A one-picture summary of a scene: the five views and the fused cloud by instance."""
+"""One-picture summaries of a scene: its views and fused cloud, its predicted masks and
+instances, or its estimated shapes."""
 
 from __future__ import annotations
 
 import numpy as np
 from PIL import Image, ImageDraw
 
+from clutter_shape.dataset.predictions import Segmentation, ViewMaskSet
 from clutter_shape.dataset.reader import SceneData
 from clutter_shape.geometry.camera import Camera, look_at
 from clutter_shape.geometry.pointcloud import FusedCloud
+from clutter_shape.geometry.projection import project_to_view
 from clutter_shape.viz.splat import label_palette, splat_points
 
 UNLABELLED = (150, 150, 150)
@@ -39,15 +42,7 @@ def preview_image(scene: SceneData, cloud: FusedCloud, tile_width: int = 400) ->
         for view in scene.views
     ]
     tiles.append((Image.fromarray(cloud_image(cloud, tile_width, tile_height)), f"fused cloud, {len(cloud)} points"))
-    columns = 3
-    rows = (len(tiles) + columns - 1) // columns
-    canvas = Image.new("RGB", (columns * tile_width, rows * tile_height), (255, 255, 255))
-    draw = ImageDraw.Draw(canvas)
-    for index, (tile, caption) in enumerate(tiles):
-        x, y = (index % columns) * tile_width, (index // columns) * tile_height
-        canvas.paste(tile, (x, y))
-        _caption(draw, x, y, caption)
-    return canvas
+    return _grid(tiles, tile_width, tile_height)
 
 
 def _caption(draw: ImageDraw.ImageDraw, x: int, y: int, caption: str) -> None:
@@ -86,4 +81,51 @@ def shapes_image(scene: SceneData, cloud: FusedCloud, estimates: list, tile_widt
     for index, (tile, caption) in enumerate(panels):
         canvas.paste(Image.fromarray(tile), (index * width, 0))
         _caption(draw, index * width, 0, caption)
+    return canvas
+
+
+def masks_image(scene: SceneData, masks: ViewMaskSet, segmentation: Segmentation, tile_width: int = 400) -> Image.Image:
+    """Every view with its predicted masks laid over it, and the cloud coloured by predicted
+    instance. A mask takes the colour of the instance most of its cloud points ended in, so
+    one object has one colour in every view and in the cloud; masks no instance kept are grey."""
+    palette = label_palette(max(len(segmentation.instance_category), 1))
+    tiles = []
+    for k, view in enumerate(scene.views):
+        labels = masks.labels[k].astype(np.int64)
+        colour = np.full((len(masks.category) + 1, 3), UNLABELLED, dtype=np.uint8)
+        seen = project_to_view(segmentation.points, view.camera, view.depth)
+        visible = np.flatnonzero(seen.visible & (segmentation.instance >= 0))
+        mask_of = labels.reshape(-1)[seen.pixels[visible]]
+        for m in np.flatnonzero(masks.view == k):
+            members = segmentation.instance[visible[mask_of == m]]
+            if len(members):
+                colour[m] = palette[np.bincount(members).argmax()]
+        covered = labels >= 0
+        border = covered & (
+            (np.roll(labels, 1, 0) != labels) | (np.roll(labels, 1, 1) != labels)
+        )  # mask outlines, drawn dark
+        rgb = view.rgb.astype(np.float32)
+        rgb[covered] = 0.3 * rgb[covered] + 0.7 * colour[labels[covered]]
+        rgb[border] = 30
+        tile_height = round(tile_width * view.camera.height / view.camera.width)
+        image = Image.fromarray(rgb.astype(np.uint8)).resize((tile_width, tile_height), Image.BILINEAR)
+        confident = int(np.sum((masks.view == k) & (masks.score >= 0.3)))
+        tiles.append((image, f"view {view.view_id}: {int(np.sum(masks.view == k))} masks, {confident} scored >= 0.3"))
+    tile_height = tiles[0][0].height
+    colours = np.where(
+        segmentation.instance[:, None] >= 0, palette[np.maximum(segmentation.instance, 0)], UNLABELLED
+    ).astype(np.uint8)
+    cloud = splat_points(cloud_camera(tile_width, tile_height), segmentation.points, colours, radius=1)
+    tiles.append((Image.fromarray(cloud), f"merged: {len(segmentation.instance_category)} instances"))
+    return _grid(tiles, tile_width, tile_height)
+
+
+def _grid(tiles: list[tuple[Image.Image, str]], tile_width: int, tile_height: int, columns: int = 3) -> Image.Image:
+    rows = (len(tiles) + columns - 1) // columns
+    canvas = Image.new("RGB", (columns * tile_width, rows * tile_height), (255, 255, 255))
+    draw = ImageDraw.Draw(canvas)
+    for index, (tile, caption) in enumerate(tiles):
+        x, y = (index % columns) * tile_width, (index // columns) * tile_height
+        canvas.paste(tile, (x, y))
+        _caption(draw, x, y, caption)
     return canvas

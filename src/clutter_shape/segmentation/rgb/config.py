@@ -15,6 +15,9 @@ class ImageNetConfig:
     use_depth: bool = True
     """Feed the view's depth as a fourth channel (the rig is RGB-D; depth separates
     objects of one colour that touch)."""
+    use_normals: bool = True
+    """Feed surface normals computed from depth as three more channels (flat faces against
+    curved ones: boxes, cans and bottles of unseen instances are told apart by shape)."""
     channels: tuple[int, ...] = (24, 32, 64, 96, 128)
     """Backbone widths at strides 2, 4, 8, 16, 32."""
     fpn: int = 64
@@ -24,14 +27,15 @@ class ImageNetConfig:
 
     @property
     def input_channels(self) -> int:
-        return 4 if self.use_depth else 3
+        return 3 + int(self.use_depth) + 3 * int(self.use_normals)
 
 
 @dataclass(frozen=True)
 class ImageTrainConfig:
     """Training of the 2D network (``clutter-shape train segmentation --method rgb``)."""
 
-    epochs: int = 8
+    epochs: int = 20
+    """The 2D mask AP of validation views still rose at 8 epochs; 20 take about 35 min on 2 CPU cores."""
     batch_size: int = 8
     learning_rate: float = 3e-3
     weight_decay: float = 1e-4
@@ -39,6 +43,12 @@ class ImageTrainConfig:
     val_scenes: int = 10
     min_pixels: int = 20
     """Instances with fewer visible pixels at the network's resolution are not targets."""
+    hue_rotation: float = 0.5
+    """Share of training views whose hues are rotated by a random angle. Held-out instances
+    share shapes with the training ones, not colours (the yellow sugar box was taken for the
+    yellow mustard bottle), so colour must not decide the category alone."""
+    grayscale: float = 0.2
+    """Share of training views shown in grey, for the same reason."""
     mask_weight: float = 2.0
     size_weight: float = 0.1
     seed: int = 0
@@ -68,6 +78,21 @@ class MergeConfig:
     chamfer_threshold: float = 2e-4
     """h: partitions of one category closer than this (chamfer distance, m^2) are united
     (tuned on the validation split, see docs/rgb-segmentation.md)."""
+    chamfer_samples: int = 256
+    """Points of each side over which a chamfer mean is taken (strided), so merging stays fast."""
+    across_categories: bool = False
+    """Beyond the paper: unite close partitions of different categories too, the union taking
+    the category its masks' scores favour. The paper's equation (False) keeps an object whose
+    views disagree on its category as several instances. Tuned on the validation split with
+    h and the erosion."""
+    grow_radius: float = 0.01
+    """After merging, a cloud point no instance holds (eroded borders, masks that fall short of
+    the object) joins the instance of the nearest held point within this distance (m); 0 keeps
+    such points unlabelled. The fused cloud holds object points only, so every point belongs
+    to some object."""
+    grow_rounds: int = 3
+    """Growing is repeated this many times at most, so labels follow the surface rather than
+    jumping gaps."""
 
 
 @dataclass(frozen=True)
@@ -85,8 +110,9 @@ class RGBSegConfig:
             known = {f.name for f in fields(kind)}
             return kind(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items() if k in known})
 
+        network = {"use_normals": False, **data.get("network", {})}  # models from before normals lack the key
         return cls(
-            network=build(ImageNetConfig, data.get("network", {})),  # type: ignore[arg-type]
+            network=build(ImageNetConfig, network),  # type: ignore[arg-type]
             detect=build(DetectConfig, data.get("detect", {})),  # type: ignore[arg-type]
             merge=build(MergeConfig, data.get("merge", {})),  # type: ignore[arg-type]
         )

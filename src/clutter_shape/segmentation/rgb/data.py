@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from PIL import Image
+from torch.nn import functional as F
 from tqdm import tqdm
 
 from clutter_shape.dataset.reader import ViewData, load_scene
@@ -27,6 +28,8 @@ class ViewImage:
     """(h, w, 3) uint8."""
     depth: np.ndarray
     """(h, w) float16 metres, 0 = no measurement."""
+    focal: float
+    """Focal length in pixels at this resolution (for surface normals from depth)."""
     labels: np.ndarray | None = None
     """(h, w) int16 scene instance per pixel, -1 = none (training only)."""
     categories: dict[int, int] | None = None
@@ -47,11 +50,12 @@ def resize_view(view: ViewData, config: ImageNetConfig) -> tuple[np.ndarray, np.
 
 def view_image(view: ViewData, config: ImageNetConfig, categories: dict[int, int] | None = None) -> ViewImage:
     rgb, depth = resize_view(view, config)
+    focal = float(view.camera.K[1, 1]) * config.height / view.camera.height
     if categories is None:
-        return ViewImage(rgb, depth)
+        return ViewImage(rgb, depth, focal)
     size = (config.width, config.height)
     labels = np.asarray(Image.fromarray(view.labels.astype(np.int32)).resize(size, Image.NEAREST)).astype(np.int16)
-    return ViewImage(rgb, depth, labels, categories)
+    return ViewImage(rgb, depth, focal, labels, categories)
 
 
 def scene_view_images(scene_dir: Path, config: ImageNetConfig) -> list[ViewImage]:
@@ -70,11 +74,30 @@ def load_view_images(
     return [view for views in per_scene for view in views]
 
 
+def depth_normals(depth: torch.Tensor, focal: torch.Tensor) -> torch.Tensor:
+    """(B, 3, h, w) unit surface normals in the camera frame from (B, 1, h, w) depth (m) and
+    (B,) focal lengths (px), by central differences: n ~ (-f z_u / z, -f z_v / z, 1), the
+    weak-perspective form. Zero where depth or a neighbour's depth is missing. Normals make
+    flat faces (boxes) and curved ones (cans, bottles) plain to the network, so categories
+    of unseen instances are told by shape, not only colour."""
+    padded = F.pad(depth, (1, 1, 1, 1), mode="replicate")
+    dz_du = 0.5 * (padded[..., 1:-1, 2:] - padded[..., 1:-1, :-2])
+    dz_dv = 0.5 * (padded[..., 2:, 1:-1] - padded[..., :-2, 1:-1])
+    scale = focal.view(-1, 1, 1, 1) / depth.clamp_min(1e-3)
+    slope_u, slope_v = -dz_du * scale, -dz_dv * scale
+    length = torch.rsqrt(1.0 + slope_u**2 + slope_v**2)
+    normal = torch.cat([slope_u * length, slope_v * length, length], dim=1)
+    known = F.max_pool2d((depth <= 0).float(), 3, 1, 1) == 0
+    return normal * known
+
+
 def network_input(views: list[ViewImage], config: ImageNetConfig) -> torch.Tensor:
-    """(B, 3 or 4, h, w) float32 normalised input."""
+    """(B, config.input_channels, h, w) float32 normalised input: RGB, then depth, then normals."""
     rgb = torch.from_numpy(np.stack([v.rgb for v in views])).permute(0, 3, 1, 2).float()
     channels = [(rgb / 255.0 - 0.5) / 0.25]
+    depth = torch.from_numpy(np.stack([v.depth for v in views]).astype(np.float32)).unsqueeze(1)
     if config.use_depth:
-        depth = torch.from_numpy(np.stack([v.depth for v in views]).astype(np.float32)).unsqueeze(1)
         channels.append(torch.where(depth > 0, (depth - DEPTH_CENTRE) / DEPTH_SPREAD, torch.zeros_like(depth)))
+    if config.use_normals:
+        channels.append(depth_normals(depth, torch.tensor([v.focal for v in views], dtype=torch.float32)))
     return torch.cat(channels, dim=1)

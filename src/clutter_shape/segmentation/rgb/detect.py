@@ -17,21 +17,22 @@ from clutter_shape.segmentation.rgb.targets import HEAD_STRIDE, PROTO_STRIDE
 
 @dataclass(frozen=True, eq=False)
 class ViewMasks:
-    """The instances found in one view."""
+    """The instances found in one view, as a label image: masks are disjoint."""
 
-    masks: np.ndarray
-    """(m, H, W) bool, disjoint, at the size asked for."""
+    labels: np.ndarray
+    """(H, W) int64 index of the mask holding each pixel, -1 for none, at the size asked for."""
     category: np.ndarray
     """(m,) int64."""
     score: np.ndarray
-    """(m,) float64 in 0..1."""
+    """(m,) float64 in 0..1, best first."""
 
     def label_image(self) -> np.ndarray:
         """(H, W) int64 index of the mask holding each pixel, -1 for none."""
-        labels = np.full(self.masks.shape[1:], -1, dtype=np.int64)
-        for m, mask in enumerate(self.masks):
-            labels[mask] = m
-        return labels
+        return self.labels
+
+    def mask(self, index: int) -> np.ndarray:
+        """(H, W) bool mask ``index``."""
+        return self.labels == index
 
 
 def mask_set(found: list[ViewMasks]) -> ViewMaskSet:
@@ -78,17 +79,17 @@ def detect(outputs: dict[str, torch.Tensor], index: int, config: DetectConfig, s
     masks, probability, scores, category = masks[valid], probability[valid], scores[valid], category[valid]
     keep = fast_nms(masks, category, scores, config.nms_iou)
     probability, scores, category = probability[keep], scores[keep], category[keep]
-    full = F.interpolate(probability[None], size=size, mode="bilinear", align_corners=False)[0] if len(keep) else None
-    out = np.zeros((len(keep), *size), dtype=bool)
-    if full is not None:
-        # Disjoint masks: each pixel goes to the best-scored mask that claims it.
+    labels = np.full(size, -1, dtype=np.int64)
+    if len(keep):
+        # Disjoint masks: each pixel goes to the best-scored mask that claims it. Fast NMS
+        # returns its detections best first, so that is the first claiming one.
+        full = F.interpolate(probability[None], size=size, mode="bilinear", align_corners=False)[0]
         claimed = full > config.mask_threshold
-        ranked = torch.where(claimed, scores[:, None, None].expand_as(full), torch.full_like(full, -1.0))
-        owner = ranked.argmax(dim=0)
-        owned = claimed.any(dim=0)
-        for m in range(len(keep)):
-            out[m] = ((owner == m) & owned).cpu().numpy()
-    return ViewMasks(out, category.cpu().numpy().astype(np.int64), scores.cpu().numpy().astype(np.float64))
+        owner = torch.full(size, -1, dtype=torch.long, device=full.device)
+        for m in range(len(keep) - 1, -1, -1):  # worst first, so better masks overwrite
+            owner = torch.where(claimed[m], m, owner)
+        labels = owner.cpu().numpy()
+    return ViewMasks(labels, category.cpu().numpy().astype(np.int64), scores.cpu().numpy().astype(np.float64))
 
 
 def fast_nms(masks: torch.Tensor, category: torch.Tensor, scores: torch.Tensor, threshold: float) -> torch.Tensor:

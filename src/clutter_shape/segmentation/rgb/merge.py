@@ -11,7 +11,7 @@ partitions of the same view are never united.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import ndimage
@@ -33,6 +33,32 @@ class Partition:
     category: int
     scores: list[float]
     views: set[int]
+    votes: dict[int, float] = field(default_factory=dict)
+    """Summed mask score per category of the members (``MergeConfig.across_categories``)."""
+
+    def __post_init__(self) -> None:
+        if not self.votes:
+            self.votes = {self.category: float(sum(self.scores))}
+
+    def united(self, other: Partition) -> Partition:
+        """The union of two partitions; its category is the one its masks' scores favour."""
+        votes = dict(self.votes)
+        for category, weight in other.votes.items():
+            votes[category] = votes.get(category, 0.0) + weight
+        category = max(votes, key=lambda c: (votes[c], -c))
+        points = np.union1d(self.points, other.points)
+        return Partition(points, category, self.scores + other.scores, self.views | other.views, votes)
+
+
+def eroded_labels(labels: np.ndarray, erosion: int) -> np.ndarray:
+    """``labels`` (H, W) with every pixel within ``erosion`` steps (4-connected) of another
+    label, of no label or of the image border set to -1: each mask eroded at once."""
+    if erosion <= 0:
+        return labels
+    footprint = ndimage.iterate_structure(ndimage.generate_binary_structure(2, 1), erosion)
+    low = ndimage.minimum_filter(labels, footprint=footprint, mode="constant", cval=-1)
+    high = ndimage.maximum_filter(labels, footprint=footprint, mode="constant", cval=-1)
+    return np.where(low == high, labels, -1)
 
 
 def partitions(
@@ -40,41 +66,62 @@ def partitions(
 ) -> list[Partition]:
     """One partition per (eroded) mask of each view, holding the cloud points it covers."""
     out = []
-    structure = ndimage.generate_binary_structure(2, 1)
     for k, (view, found) in enumerate(zip(views, masks, strict=True)):
         seen = project_to_view(points, view.camera, view.depth)
         visible = np.flatnonzero(seen.visible)
-        pixels = seen.pixels[visible]
-        for mask, category, score in zip(found.masks, found.category, found.score, strict=True):
-            if config.erosion > 0:
-                mask = ndimage.binary_erosion(mask, structure, iterations=config.erosion)
-            members = visible[mask.reshape(-1)[pixels]]
+        labels = eroded_labels(found.labels, config.erosion).reshape(-1)[seen.pixels[visible]]
+        order = np.argsort(labels, kind="stable")
+        bounds = np.searchsorted(labels[order], np.arange(len(found.score) + 1))
+        for m, (category, score) in enumerate(zip(found.category, found.score, strict=True)):
+            members = visible[order[bounds[m] : bounds[m + 1]]]  # ascending: the argsort is stable
             if len(members) >= config.min_points:
                 out.append(Partition(members, int(category), [float(score)], {k}))
     return out
 
 
-def chamfer(a: np.ndarray, b: np.ndarray, tree_a: cKDTree, tree_b: cKDTree) -> float:
-    """Spec chamfer distance between point sets ``a`` and ``b`` (m^2), with their trees."""
-    ab, _ = tree_b.query(a)
-    ba, _ = tree_a.query(b)
+def chamfer(a: np.ndarray, b: np.ndarray, tree_a: cKDTree, tree_b: cKDTree, samples: int) -> float:
+    """Spec chamfer distance between point sets ``a`` and ``b`` (m^2), with their trees. Each
+    mean is taken over at most ``samples`` evenly strided points of its side (against the
+    whole other side): an unbiased estimate that keeps merging fast when partitions grow."""
+    ab, _ = tree_b.query(a[:: max(1, len(a) // samples)])
+    ba, _ = tree_a.query(b[:: max(1, len(b) // samples)])
     return float(np.mean(ab**2) + np.mean(ba**2))
 
 
-def merge_partitions(cloud_points: np.ndarray, parts: list[Partition], threshold: float) -> list[Partition]:
-    """Unite partitions of one category and disjoint views while the closest pair is below h."""
+def merge_partitions(
+    cloud_points: np.ndarray,
+    parts: list[Partition],
+    threshold: float,
+    across_categories: bool = False,
+    samples: int = 256,
+) -> list[Partition]:
+    """Unite partitions of one category (of any, with ``across_categories``) and disjoint views
+    while the closest pair is below h.
+
+    Each point of one set is at least the gap between the two sets' bounding boxes from the
+    other set, so chamfer >= 2 gap^2: pairs farther apart than that cannot unite and are not
+    measured.
+    """
     if len(parts) < 2:
         return list(parts)
     alive = list(parts)
     trees = [cKDTree(cloud_points[p.points]) for p in alive]
+    boxes = np.array([[*cloud_points[p.points].min(0), *cloud_points[p.points].max(0)] for p in alive])
     n = len(alive)
+
+    def distance_between(i: int, j: int) -> float:
+        a, b = alive[i], alive[j]
+        if (a.category != b.category and not across_categories) or a.views & b.views:
+            return np.inf
+        gap = np.maximum(0.0, np.maximum(boxes[i, :3] - boxes[j, 3:], boxes[j, :3] - boxes[i, 3:]))
+        if 2.0 * float(gap @ gap) >= threshold:
+            return np.inf
+        return chamfer(cloud_points[a.points], cloud_points[b.points], trees[i], trees[j], samples)
+
     distance = np.full((n, n), np.inf)
     for i in range(n):
         for j in range(i + 1, n):
-            if alive[i].category == alive[j].category and not (alive[i].views & alive[j].views):
-                distance[i, j] = chamfer(
-                    cloud_points[alive[i].points], cloud_points[alive[j].points], trees[i], trees[j]
-                )
+            distance[i, j] = distance_between(i, j)
     active = np.ones(n, dtype=bool)
     while True:
         masked = np.where(active[:, None] & active[None], distance, np.inf)
@@ -82,20 +129,14 @@ def merge_partitions(cloud_points: np.ndarray, parts: list[Partition], threshold
         if not np.isfinite(masked[i, j]) or masked[i, j] >= threshold:
             break
         a, b = alive[i], alive[j]
-        alive[i] = Partition(np.union1d(a.points, b.points), a.category, a.scores + b.scores, a.views | b.views)
+        alive[i] = a.united(b)
         trees[i] = cKDTree(cloud_points[alive[i].points])
+        boxes[i] = np.concatenate([np.minimum(boxes[i, :3], boxes[j, :3]), np.maximum(boxes[i, 3:], boxes[j, 3:])])
         active[j] = False
         distance[j, :] = distance[:, j] = np.inf
         for other in np.flatnonzero(active):
-            if other == i:
-                continue
-            lo, hi = min(i, other), max(i, other)
-            if alive[other].category == alive[i].category and not (alive[other].views & alive[i].views):
-                distance[lo, hi] = chamfer(
-                    cloud_points[alive[i].points], cloud_points[alive[other].points], trees[i], trees[other]
-                )
-            else:
-                distance[lo, hi] = np.inf
+            if other != i:
+                distance[min(i, other), max(i, other)] = distance_between(i, other)
     return [alive[i] for i in np.flatnonzero(active)]
 
 
@@ -106,10 +147,28 @@ def instance_score(partition: Partition, num_views: int) -> float:
     return float(np.mean(partition.scores) * (0.5 + 0.5 * support))
 
 
+def grow_instances(points: np.ndarray, instance: np.ndarray, radius: float, rounds: int) -> np.ndarray:
+    """``instance`` (n,) with every unlabelled point (-1) that lies within ``radius`` of a
+    labelled one given that point's label, repeated up to ``rounds`` times."""
+    instance = instance.copy()
+    for _ in range(rounds if radius > 0 else 0):
+        held, free = np.flatnonzero(instance >= 0), np.flatnonzero(instance < 0)
+        if len(held) == 0 or len(free) == 0:
+            break
+        distance, nearest = cKDTree(points[held]).query(points[free], distance_upper_bound=radius)
+        reached = np.isfinite(distance)
+        if not reached.any():
+            break
+        instance[free[reached]] = instance[held[nearest[reached]]]
+    return instance
+
+
 def segmentation_from_partitions(
-    points: np.ndarray, merged: list[Partition], num_views: int, min_points: int
+    points: np.ndarray, merged: list[Partition], num_views: int, config: MergeConfig
 ) -> Segmentation:
-    """Disjoint instances: a point claimed by several goes to the best-scored one."""
+    """Disjoint instances: a point claimed by several goes to the best-scored one; then the
+    instances grow over the points none claimed (``MergeConfig.grow_radius``)."""
+    min_points = config.min_points
     scores = np.array([instance_score(p, num_views) for p in merged])
     order = np.argsort(-scores, kind="stable")
     instance = np.full(len(points), -1, dtype=np.int64)
@@ -121,6 +180,7 @@ def segmentation_from_partitions(
         instance[free] = len(kept_category)
         kept_category.append(merged[index].category)
         kept_score.append(scores[index])
+    instance = grow_instances(points, instance, config.grow_radius, config.grow_rounds)
     categories = np.array(kept_category, dtype=np.int64)
     per_point = np.where(instance >= 0, categories[np.maximum(instance, 0)] if len(categories) else -1, -1)
     return Segmentation(points, instance, per_point, categories, np.array(kept_score, dtype=np.float64))

@@ -40,12 +40,14 @@ class RGBSegmenter:
         """Instances of the fused cloud ``points`` (n, 3) of ``scene``; ``masks`` reuses view masks."""
         masks = masks if masks is not None else self.view_masks(scene)
         parts = partitions(points, scene.views, masks, self.merge)
-        merged = merge_partitions(points, parts, self.merge.chamfer_threshold)
-        return segmentation_from_partitions(points, merged, len(scene.views), self.merge.min_points)
+        merged = merge_partitions(
+            points, parts, self.merge.chamfer_threshold, self.merge.across_categories, self.merge.chamfer_samples
+        )
+        return segmentation_from_partitions(points, merged, len(scene.views), self.merge)
 
-    def with_threshold(self, threshold: float) -> RGBSegmenter:
-        """The same segmenter with another merging threshold h (for tuning)."""
+    def with_merge(self, **changes: object) -> RGBSegmenter:
+        """The same segmenter with other merging settings (for tuning h and the erosion)."""
         other = object.__new__(RGBSegmenter)
         other.model, other.device = self.model, self.device
-        other.merge = replace(self.merge, chamfer_threshold=threshold)
+        other.merge = replace(self.merge, **changes)
         return other
