@@ -79,7 +79,8 @@ class MergeConfig:
     """h: partitions of one category closer than this (chamfer distance, m^2) are united
     (tuned on the validation split, see docs/rgb-segmentation.md)."""
     chamfer_samples: int = 256
-    """Points of each side over which a chamfer mean is taken (strided), so merging stays fast."""
+    """Points of each side (up to twice as many, strided) over which a chamfer mean is taken,
+    so merging stays fast."""
     across_categories: bool = False
     """Beyond the paper: unite close partitions of different categories too, the union taking
     the category its masks' scores favour. The paper's equation (False) keeps an object whose

@@ -26,10 +26,6 @@ class ViewMasks:
     score: np.ndarray
     """(m,) float64 in 0..1, best first."""
 
-    def label_image(self) -> np.ndarray:
-        """(H, W) int64 index of the mask holding each pixel, -1 for none."""
-        return self.labels
-
     def mask(self, index: int) -> np.ndarray:
         """(H, W) bool mask ``index``."""
         return self.labels == index
@@ -39,7 +35,7 @@ def mask_set(found: list[ViewMasks]) -> ViewMaskSet:
     """The masks of all views as the file ``view_masks.npz`` stores them."""
     labels, view, offset = [], [], 0
     for k, masks in enumerate(found):
-        image = masks.label_image()
+        image = masks.labels
         labels.append(np.where(image >= 0, image + offset, -1))
         view += [k] * len(masks.score)
         offset += len(masks.score)

@@ -6,7 +6,9 @@ category c_m^k. Every partition starts as an instance; the two closest instances
 category (chamfer distance) are united while that distance is below h, so a growing
 instance keeps collecting the partitions of other views (the paper's iteration, stopped
 when no instance grows). Two masks of one view are two objects, so instances holding
-partitions of the same view are never united.
+partitions of the same view are never united. Beyond the paper, instances of different
+categories may unite too (``MergeConfig.across_categories``), and after merging the
+instances grow over the cloud points no mask reached (``grow_instances``).
 """
 
 from __future__ import annotations
@@ -81,8 +83,8 @@ def partitions(
 
 def chamfer(a: np.ndarray, b: np.ndarray, tree_a: cKDTree, tree_b: cKDTree, samples: int) -> float:
     """Spec chamfer distance between point sets ``a`` and ``b`` (m^2), with their trees. Each
-    mean is taken over at most ``samples`` evenly strided points of its side (against the
-    whole other side): an unbiased estimate that keeps merging fast when partitions grow."""
+    mean is taken over evenly strided points of its side, ``samples`` to twice as many
+    (against the whole other side): an estimate that keeps merging fast as partitions grow."""
     ab, _ = tree_b.query(a[:: max(1, len(a) // samples)])
     ba, _ = tree_a.query(b[:: max(1, len(b) // samples)])
     return float(np.mean(ab**2) + np.mean(ba**2))

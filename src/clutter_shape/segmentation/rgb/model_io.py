@@ -40,8 +40,8 @@ def load_rgb_model(path: Path | None = None, device: str = "cpu") -> RGBModel:
     check_device(device)
     if path is None and not SHIPPED_RGB_MODEL.is_file():
         raise ClutterShapeError(
-            "no RGB model ships yet: train one (clutter-shape train segmentation DATASET --method rgb --out MODEL) "
-            "and pass --model MODEL"
+            f"the shipped RGB model {SHIPPED_RGB_MODEL} is missing (reinstall the package, or train one with "
+            "clutter-shape train segmentation DATASET --method rgb --out MODEL and pass --model MODEL)"
         )
     path = Path(path) if path is not None else SHIPPED_RGB_MODEL
     payload = read_model_file(path, FORMAT)

@@ -86,9 +86,7 @@ def mask_ap(
             outputs = network(network_input(chunk, config.network).to(device))
             for i, view in enumerate(chunk):
                 found = detect(outputs, i, config.detect, view.labels.shape)
-                scenes.append(
-                    view_instances(found.label_image(), found.category, found.score, view.labels, view.categories)
-                )
+                scenes.append(view_instances(found.labels, found.category, found.score, view.labels, view.categories))
     network.train()
     result = segmentation_ap(scenes, CATEGORY_NAMES, SegmentationAPConfig(min_gt_points=min_pixels))
     return {"mask_mAP": result.mAP, "mask_AP50": result.AP50}
