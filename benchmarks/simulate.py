@@ -1,10 +1,12 @@
 """Throughput of `clutter-shape simulate`: scenes per minute with 1 and 2 workers.
 
     python benchmarks/simulate.py [--scenes 10] [--objects 10] [--workers 1 2]
+                                  [--sensor kinect|ideal] [--library ycb+procedural]
 
-Each run writes complete 640x480, five-view scenes (simulation, rendering, silhouettes,
-PNG/JSON/npz output) into a fresh temporary folder; convex decompositions are cached
-before timing starts, as they are after a dataset's first scenes.
+Each run writes complete 640x480, five-view scenes (simulation, rendering, the sensor
+model, silhouettes, PNG/JSON/npz output) into a fresh temporary folder; convex
+decompositions and procedural meshes are cached before timing starts, as they are
+after a dataset's first scenes.
 """
 
 from __future__ import annotations
@@ -15,12 +17,14 @@ import tempfile
 import time
 from pathlib import Path
 
-from clutter_shape.objects.library import load_library
+from clutter_shape.objects.library import DEFAULT_SIMULATION_LIBRARY, load_library
+from clutter_shape.sim.config import SimulationConfig
 from clutter_shape.sim.generate import generate_split
+from clutter_shape.sim.sensor import SENSOR_KINDS, SensorConfig
 
 
-def warm_collision_cache() -> None:
-    library = load_library()
+def warm_caches(library_spec: str) -> None:
+    library = load_library(library_spec)
     for model in library.models:
         library.collision_pieces(model)
 
@@ -31,9 +35,13 @@ def main() -> None:
     parser.add_argument("--objects", type=int, default=10)
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--seed", type=int, default=1000)
+    parser.add_argument("--sensor", choices=SENSOR_KINDS, default="kinect")
+    parser.add_argument("--library", default=DEFAULT_SIMULATION_LIBRARY)
     args = parser.parse_args()
 
-    warm_collision_cache()
+    warm_caches(args.library)
+    config = SimulationConfig(sensor=SensorConfig(kind=args.sensor))
+    print(f"library {args.library}, sensor {args.sensor}")
     rates = {}
     for workers in args.workers:
         with tempfile.TemporaryDirectory() as tmp:
@@ -44,7 +52,9 @@ def main() -> None:
                 args.scenes,
                 (args.objects, args.objects),
                 args.seed,
+                library_path=args.library,
                 workers=workers,
+                config=config,
                 progress=False,
             )
             elapsed = time.perf_counter() - start

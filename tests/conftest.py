@@ -8,16 +8,20 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
+from clutter_shape.sim.config import SimulationConfig
 from clutter_shape.sim.generate import generate_split
+from clutter_shape.sim.sensor import SensorConfig
 
 TEN_OBJECT_SEED = 11
+IDEAL = SimulationConfig(sensor=SensorConfig(kind="ideal"))
+"""Exact depth: the ground-truth tests measure the simulator, not a sensor model."""
 
 
 @pytest.fixture(scope="session")
 def ten_object_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A dataset with one freshly simulated 10-object scene of held-out instances."""
     root = tmp_path_factory.mktemp("ten") / "data"
-    generate_split(root, "test", scenes=1, objects=(10, 10), seed=TEN_OBJECT_SEED, progress=False)
+    generate_split(root, "test", scenes=1, objects=(10, 10), seed=TEN_OBJECT_SEED, config=IDEAL, progress=False)
     return root
 
 

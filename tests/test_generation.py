@@ -91,7 +91,7 @@ def test_killed_run_resumes_to_the_same_files(serial_run, tmp_path):
     """SIGKILL in the middle of a run leaves only complete scenes; a rerun completes the split."""
     out = tmp_path / "data"
     command = [sys.executable, "-m", "clutter_shape.cli.main", "simulate", str(out), "--split", "train"]
-    command += ["--scenes", "2", "--objects", "5-6", "--seed", "3", "--quiet"]
+    command += ["--scenes", "2", "--objects", "5-6", "--seed", "3", "--library", "ycb", "--quiet"]
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         deadline = time.monotonic() + 120

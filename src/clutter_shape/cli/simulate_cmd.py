@@ -5,8 +5,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from clutter_shape.objects.library import DEFAULT_SIMULATION_LIBRARY, absolute_library_spec
 from clutter_shape.sim.config import SimulationConfig
 from clutter_shape.sim.generate import PRESETS, generate_split, parse_object_range
+from clutter_shape.sim.sensor import SENSOR_KINDS, SensorConfig
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -32,17 +34,29 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         choices=("train", "test"),
         help="training or held-out instances (default: test when the split name starts with 'test')",
     )
-    parser.add_argument("--library", help="object library file (YAML/JSON); default: the built-in YCB library")
+    parser.add_argument(
+        "--library",
+        default=DEFAULT_SIMULATION_LIBRARY,
+        help="object library: a file (YAML/JSON), a built-in name (ycb, procedural), or several joined by '+' "
+        f"(default: {DEFAULT_SIMULATION_LIBRARY}, YCB meshes and procedural instances, half of each category each)",
+    )
+    parser.add_argument(
+        "--sensor",
+        choices=SENSOR_KINDS,
+        default="kinect",
+        help="depth and colour model: kinect (Kinect-v1-class noise, missing depth, quantisation; the default) "
+        "or ideal (the renderer's exact images)",
+    )
     parser.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    config = SimulationConfig()
+    config = SimulationConfig(sensor=SensorConfig(kind=args.sensor))
     objects = parse_object_range(args.objects, config.workspace.max_objects)
     # Absolute, so that worker processes find it whatever their working folder.
-    library = None if args.library is None else str(Path(args.library).expanduser().resolve())
+    library = absolute_library_spec(args.library)
     done = generate_split(
         args.out,
         args.split,

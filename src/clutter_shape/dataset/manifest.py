@@ -35,6 +35,9 @@ def register_split(root: Path, manifest: dict, split: str, settings: dict) -> di
         existing = load_json(path)
         if not isinstance(existing, dict) or existing.get("format") != layout.FORMAT:
             raise ClutterShapeError(f"{path} is not a {layout.FORMAT} dataset")
+        if isinstance(existing.get("simulation"), dict):
+            # Datasets written before the sensor model had exact depth: say so, and compare.
+            existing["simulation"].setdefault("sensor", {"kind": "ideal"})
         for key in ("categories", "rig", "library", "simulation"):
             if existing.get(key) != manifest[key]:
                 raise ClutterShapeError(f"{root} was made with a different {key}; write to a new output folder")

@@ -24,6 +24,12 @@ class FusionConfig:
     the workspace may overhang it once the walls are gone, and keeps all of its points."""
     table_clearance: float = 0.003
     """Points below this height are the table (spec section 4: z < 3 mm) and are removed."""
+    table_noise_sigmas: float = 3.5
+    """With a noisy sensor the table's points scatter above 3 mm: a view's table cut rises
+    to this many times the spread of its points below the table (z < 0, where only the
+    table's noise can put them), so exact depth keeps the plain 3 mm."""
+    table_noise_window: float = 0.03
+    """Only points within this distance below the table measure its noise."""
     max_height: float = 0.5
     voxel_size: float = 0.004
     """Edge of the downsampling voxel (spec default 4 mm); 0 keeps every point."""
@@ -71,6 +77,21 @@ def backproject_view(view: ViewData, with_labels: bool) -> tuple[np.ndarray, np.
     return points, colors, labels
 
 
+def table_cut(points: np.ndarray, config: FusionConfig) -> float:
+    """Height (m) below which one view's points count as the table.
+
+    Points below z = 0 can only be the table seen through depth noise; their root mean
+    square height is the noise's spread along the vertical (half-normal), estimated from
+    the view itself, so the same rule serves simulated sensors and real captures.
+    """
+    z = points[:, 2]
+    below = z[(z < 0) & (z > -config.table_noise_window)]
+    if len(below) < 100:
+        return config.table_clearance
+    spread = float(np.sqrt(np.mean(below**2)))
+    return max(config.table_clearance, config.table_noise_sigmas * spread)
+
+
 def crop(points: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
     """(n,) bool: points inside the axis-aligned box [lower, upper]."""
     return np.all((points >= lower) & (points <= upper), axis=1)
@@ -106,12 +127,16 @@ def voxel_downsample(
 def fuse_scene(scene: SceneData, config: FusionConfig | None = None, with_labels: bool = True) -> FusedCloud:
     """The fused observed cloud of a scene, with ground-truth labels when it has masks."""
     config = config or FusionConfig()
-    parts = [backproject_view(view, with_labels) for view in scene.views]
+    parts = []
+    for view in scene.views:
+        points, colors, labels = backproject_view(view, with_labels)
+        lower = config.crop_min.copy()
+        lower[2] = table_cut(points, config)
+        keep = crop(points, lower, config.crop_max)
+        parts.append((points[keep], colors[keep], labels[keep]))
     points = np.concatenate([p[0] for p in parts])
     colors = np.concatenate([p[1] for p in parts])
     labels = np.concatenate([p[2] for p in parts])
-    keep = crop(points, config.crop_min, config.crop_max)
-    points, colors, labels = points[keep], colors[keep], labels[keep]
     if config.voxel_size > 0:
         points, colors, labels, counts = voxel_downsample(points, colors, labels, config.voxel_size)
     else:

@@ -10,6 +10,7 @@ from dataclasses import asdict, dataclass, field
 
 from clutter_shape.objects.deformation import DeformationConfig
 from clutter_shape.sim.rig import RigConfig
+from clutter_shape.sim.sensor import SensorConfig
 
 
 @dataclass(frozen=True)
@@ -69,9 +70,13 @@ class SimulationConfig:
     (spec: >= 4096); 8192 keep the sample spacing near 2 mm on a soup can."""
     colour_range: tuple[float, float] = (0.1, 0.95)
     """Untextured instances get an RGB colour drawn uniformly per channel from here."""
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+    """What the cameras measure: ``kinect`` noise (the default for new datasets) or the
+    exact ``ideal`` images. Masks and ground truth are exact either way."""
 
     def to_json(self) -> dict:
         """Every setting except the rig, which dataset.json stores on its own (``rig``)."""
         data = asdict(self)
         del data["rig"]
+        data["sensor"] = self.sensor.to_json()
         return data

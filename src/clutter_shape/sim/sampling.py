@@ -27,7 +27,7 @@ def sample_instances(
     deformation: DeformationConfig,
     colour_range: tuple[float, float],
 ) -> list[InstanceSpec]:
-    """Draw ``count`` instances: a category uniformly, then one of its models uniformly.
+    """Draw ``count`` instances: a category uniformly, then one of its models by weight.
 
     Drawing the category first keeps a category with one model (mug) as frequent as one
     with seven (cup), which the per-category metrics need.
@@ -39,7 +39,12 @@ def sample_instances(
     specs = []
     for _ in range(count):
         choices = by_category[categories[rng.integers(len(categories))]]
-        model, held_out = choices[rng.integers(len(choices))]
+        weights = np.array([model.weight for model, _ in choices])
+        if np.all(weights == weights[0]):
+            pick = int(rng.integers(len(choices)))  # equal weights: the draw of a one-source library
+        else:
+            pick = int(rng.choice(len(choices), p=weights / weights.sum()))
+        model, held_out = choices[pick]
         symmetric = get_category(model.category).symmetric
         specs.append(
             InstanceSpec(

@@ -19,11 +19,17 @@ from clutter_shape.sim.physics import Body, World, create_visual_shape
 from clutter_shape.sim.render import Light, Silhouette, gt_info_entry, projected_box, render
 from clutter_shape.sim.rig import build_cameras
 from clutter_shape.sim.sampling import InstanceSpec, random_light, random_quaternion, sample_instances
+from clutter_shape.sim.sensor import apply_sensor
 
 
 def scene_seed(seed: int, index: int) -> int:
     """The seed of scene ``index`` of a run with ``seed``: independent of worker order."""
     return int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
+
+
+SENSOR_STREAM = 0x5E4
+"""Key of the sensor model's random stream: drawn apart from the scene's own generator,
+so that adding sensor noise changes no object, pose or light of a scene."""
 
 
 class Simulator:
@@ -132,7 +138,10 @@ class Simulator:
             for inst_id, i in enumerate(kept)
         ]
         gt_points = [geometries[i].sample_surface(cfg.gt_shape_points, int(sample_seeds[i])) for i in kept]
-        views = self._render_views(light, [bodies[i] for i in kept], [geometries[i] for i in kept], instances)
+        sensor_rng = np.random.default_rng([seed, SENSOR_STREAM])
+        views = self._render_views(
+            light, [bodies[i] for i in kept], [geometries[i] for i in kept], instances, sensor_rng
+        )
         settle = {
             "steps_with_walls": steps_walls,
             "steps_without_walls": steps_free,
@@ -143,18 +152,25 @@ class Simulator:
         )
 
     def _render_views(
-        self, light: Light, bodies: list[Body], geometries: list[InstanceGeometry], instances: list[InstanceGT]
+        self,
+        light: Light,
+        bodies: list[Body],
+        geometries: list[InstanceGeometry],
+        instances: list[InstanceGT],
+        sensor_rng: np.random.Generator,
     ) -> list[ViewRecord]:
-        rig = self.config.rig
+        """Render every view, then pass it through the sensor model: masks come from the
+        exact render, colour and depth from the sensor (BOP's px_count_valid counts the
+        pixels where the sensor measured depth)."""
+        rig, sensor = self.config.rig, self.config.sensor
         images = [render(self.world.client, camera, rig.near, rig.far, light) for camera in self.cameras]
         silhouettes = self._silhouettes(geometries, instances)
         views = []
         for k, (camera, image) in enumerate(zip(self.cameras, images, strict=True)):
             masks = [image.body == body.uid for body in bodies]
-            gt_info = [gt_info_entry(silhouettes[i][k], mask, image.depth > 0) for i, mask in enumerate(masks)]
-            views.append(
-                ViewRecord(camera=camera, rgb=image.rgb, depth=image.depth, masks_visib=masks, gt_info=gt_info)
-            )
+            rgb, depth = apply_sensor(image.rgb, image.depth, image.body, camera, sensor, sensor_rng)
+            gt_info = [gt_info_entry(silhouettes[i][k], mask, depth > 0) for i, mask in enumerate(masks)]
+            views.append(ViewRecord(camera=camera, rgb=rgb, depth=depth, masks_visib=masks, gt_info=gt_info))
         return views
 
     def _silhouettes(self, geometries: list[InstanceGeometry], instances: list[InstanceGT]) -> list[list[Silhouette]]:
