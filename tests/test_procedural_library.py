@@ -13,11 +13,13 @@ from clutter_shape.dataset.reader import load_scene
 from clutter_shape.errors import ClutterShapeError
 from clutter_shape.geometry.transforms import invert_transform, transform_points
 from clutter_shape.objects.categories import CATEGORY_NAMES
+from clutter_shape.objects.deformation import DeformationConfig
 from clutter_shape.objects.instance import instance_geometry
 from clutter_shape.objects.library import load_library
 from clutter_shape.objects.procedural import load_ranges
 from clutter_shape.objects.procedural_library import ProceduralLibraryConfig, generated_mesh, procedural_specs
 from clutter_shape.sim.generate import generate_split
+from clutter_shape.sim.sampling import sample_instances
 
 
 def _in_train_range(category: str, params: dict) -> bool:
@@ -53,11 +55,15 @@ def test_mixed_library_gives_each_source_half_of_a_category():
     ycb = load_library("ycb")
     assert [m.name for m in library.models[: len(ycb.models)]] == [m.name for m in ycb.models]
     assert [m.obj_id for m in library.models] == list(range(1, len(library.models) + 1))
-    for category in CATEGORY_NAMES:
-        models = [m for m in library.models if m.category == category]
-        real = sum(m.weight for m in models if m.procedural is None)
-        generated = sum(m.weight for m in models if m.procedural is not None)
-        assert real == pytest.approx(0.5) and generated == pytest.approx(0.5)
+    assert {m.source for m in library.models} == {"ycb", "procedural"}
+    # Each source gets half of every category's draws, in the training and held-out pools.
+    for instances in ("train", "test"):
+        pool = library.instance_pool(instances)
+        specs = sample_instances(np.random.default_rng(0), pool, 6000, DeformationConfig(), (0.1, 0.9))
+        for category in CATEGORY_NAMES:
+            drawn = [s for s in specs if s.model.category == category]
+            real = np.mean([s.model.source == "ycb" for s in drawn])
+            assert real == pytest.approx(0.5, abs=0.08), (instances, category)
     record = library.to_json()
     assert set(record["procedural"]["ranges"]) == set(CATEGORY_NAMES)
     assert record["models"][-1]["procedural"]["params"]

@@ -28,21 +28,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.set_defaults(run=run)
 
 
-def _source(name: str) -> str:
-    return "procedural" if name.startswith("procedural_") else "meshes"
-
-
 def summary_table(library: ObjectLibrary) -> str:
-    """Models per category, by source (meshes / procedural) and split (train, test, both)."""
-    columns = [(source, split) for source in ("meshes", "procedural") for split in ("train", "test", "both")]
+    """Models per category, by source (the parts of a mixed library) and split (train, test, both)."""
+    sources = list(dict.fromkeys(m.source or library.name for m in library.models))
+    columns = [(source, split) for source in sources for split in ("train", "test", "both")]
     counts = {(c, col): 0 for c in CATEGORY_NAMES for col in columns}
     for model in library.models:
-        counts[(model.category, (_source(model.name), model.split))] += 1
+        counts[(model.category, (model.source or library.name, model.split))] += 1
     used = [col for col in columns if any(counts[(c, col)] for c in CATEGORY_NAMES)]
-    lines = [f"{'category':<9} " + " ".join(f"{s[:4]}/{split:<5}" for s, split in used)]
+    names = [f"{source[:10]}/{split}" for source, split in used]
+    width = max(10, *(len(n) for n in names))
+    lines = [f"{'category':<9} " + " ".join(f"{n:>{width}}" for n in names)]
     for category in CATEGORY_NAMES:
         if any(counts[(category, col)] for col in used):
-            lines.append(f"{category:<9} " + " ".join(f"{counts[(category, col)]:>10}" for col in used))
+            lines.append(f"{category:<9} " + " ".join(f"{counts[(category, col)]:>{width}}" for col in used))
     return "\n".join(lines)
 
 
@@ -52,11 +51,12 @@ def run(args: argparse.Namespace) -> int:
     print(summary_table(library))
     if args.summary:
         return 0
-    print(f"\n{'obj_id':>6}  {'category':<9} {'split':<6} {'weight':>6} {'extent (mm)':<16} name")
+    print(f"\n{'obj_id':>6}  {'category':<9} {'split':<6} {'source':<10} {'extent (mm)':<16} name")
     models = tqdm(library.models, desc="load meshes", unit="model", disable=args.quiet, leave=False)
     for model in models:
         extent = "x".join(f"{e * 1000:.0f}" for e in library.mesh(model).extent)
         tqdm.write(
-            f"{model.obj_id:>6}  {model.category:<9} {model.split:<6} {model.weight:>6.3f} {extent:<16} {model.name}"
+            f"{model.obj_id:>6}  {model.category:<9} {model.split:<6} {model.source or library.name:<10} "
+            f"{extent:<16} {model.name}"
         )
     return 0

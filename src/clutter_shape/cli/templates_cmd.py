@@ -16,7 +16,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "see docs/shape-estimation.md) into one watertight template mesh per category. Needs the "
         "'templates' extra: pip install 'clutter-shape[templates]'.",
     )
-    parser.add_argument("--library", help="library file (YAML/JSON); default: the built-in YCB library")
+    parser.add_argument(
+        "--library",
+        help="the training library: a file, a built-in name (ycb, procedural) or several joined by '+' "
+        "(default: ycb, the library of the shipped templates)",
+    )
     parser.add_argument("--out", type=Path, help="output folder (default: the package's shipped templates)")
     parser.add_argument("--category", action="append", help="only this category (repeatable)")
     parser.set_defaults(run=run)

@@ -40,7 +40,11 @@ def register_split(root: Path, manifest: dict, split: str, settings: dict) -> di
             existing["simulation"].setdefault("sensor", {"kind": "ideal"})
         for key in ("categories", "rig", "library", "simulation"):
             if existing.get(key) != manifest[key]:
-                raise ClutterShapeError(f"{root} was made with a different {key}; write to a new output folder")
+                hint = " (--library and --sensor choose them: a dataset made before both existed is ycb and ideal)"
+                raise ClutterShapeError(
+                    f"{root} was made with a different {key}; write to a new output folder"
+                    + (hint if key in ("library", "simulation") else "")
+                )
         manifest = existing
     previous = manifest["splits"].get(split)
     if previous is not None:

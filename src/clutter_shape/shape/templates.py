@@ -104,15 +104,25 @@ def _decimate(mesh: trimesh.Trimesh, max_vertices: int) -> trimesh.Trimesh:
     raise ClutterShapeError(f"could not simplify a template to {max_vertices} watertight vertices")
 
 
-def build_template(category: str, meshes: list[trimesh.Trimesh], config: TemplateConfig | None = None) -> Template:
-    """The mean shape of ``meshes`` (canonical frames, bounding boxes centred), see module doc."""
+def build_template(
+    category: str,
+    meshes: list[trimesh.Trimesh],
+    config: TemplateConfig | None = None,
+    weights: list[float] | None = None,
+) -> Template:
+    """The mean shape of ``meshes`` (canonical frames, bounding boxes centred), see module doc.
+
+    ``weights`` are the models' shares of the category's draws (a mixed library gives its
+    YCB and procedural sources half each), so the template is the mean of the shapes
+    training actually sees; equal weights give the plain mean."""
     from skimage.measure import marching_cubes
 
     config = config or TemplateConfig()
     if not meshes:
         raise ClutterShapeError(f"category {category!r} has no training models to build a template from")
     extents = np.array([m.extents for m in meshes])
-    mean_extent = extents.mean(axis=0)
+    share = None if weights is None or len(set(weights)) == 1 else np.asarray(weights, dtype=np.float64)
+    mean_extent = extents.mean(axis=0) if share is None else np.average(extents, axis=0, weights=share)
     cell = float(mean_extent.max()) / config.grid
     pad = 3 + int(np.ceil(config.shell))
     counts = np.ceil(mean_extent / cell).astype(int) + 2 * pad
@@ -121,17 +131,27 @@ def build_template(category: str, meshes: list[trimesh.Trimesh], config: Templat
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
     shape = tuple(int(c) for c in counts)
     total = np.zeros(len(grid))
-    for mesh in meshes:
+    for i, mesh in enumerate(meshes):
         centred = np.asarray(mesh.vertices) - 0.5 * (mesh.bounds[0] + mesh.bounds[1])
         stretched = trimesh.Trimesh(centred * (mean_extent / mesh.extents), mesh.faces, process=False)
-        total += _signed_distance(stretched, grid, shape, cell, config)
-    field = (total / len(meshes)).reshape(shape)
+        distance = _signed_distance(stretched, grid, shape, cell, config)
+        total += distance if share is None else share[i] * distance
+    field = (total / (len(meshes) if share is None else share.sum())).reshape(shape)
     field[[0, -1], :, :] = field[:, [0, -1], :] = field[:, :, [0, -1]] = cell  # closed surfaces only
     vertices, faces, _, _ = marching_cubes(field, level=0.0, spacing=(cell, cell, cell))
     mesh = _decimate(_largest_component(trimesh.Trimesh(vertices + origin, faces, process=True)), config.max_vertices)
     mesh.fix_normals()
     vertices = np.asarray(mesh.vertices) - 0.5 * (mesh.bounds[0] + mesh.bounds[1])
     return Template(category, vertices.astype(np.float32), np.asarray(mesh.faces, dtype=np.int64))
+
+
+def _draw_shares(models: list) -> list[float]:
+    """Each model's share of its category's training draws: every source of a mixed
+    library an equal part, its models equally (as ``sim.sampling`` draws them)."""
+    counts: dict[str, int] = {}
+    for model in models:
+        counts[model.source] = counts.get(model.source, 0) + 1
+    return [1.0 / counts[m.source] / len(counts) for m in models]
 
 
 def build_templates(
@@ -145,7 +165,7 @@ def build_templates(
         if not models:
             continue
         meshes = [library.mesh(m).trimesh for m in models]
-        templates[name] = build_template(name, meshes, config)
+        templates[name] = build_template(name, meshes, config, _draw_shares(models))
         sources[name] = [m.name for m in models]
     if not templates:
         raise ClutterShapeError(f"library {library.name!r} has no training models")

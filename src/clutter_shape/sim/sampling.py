@@ -27,10 +27,12 @@ def sample_instances(
     deformation: DeformationConfig,
     colour_range: tuple[float, float],
 ) -> list[InstanceSpec]:
-    """Draw ``count`` instances: a category uniformly, then one of its models by weight.
+    """Draw ``count`` instances: a category uniformly, then one of its models.
 
     Drawing the category first keeps a category with one model (mug) as frequent as one
-    with seven (cup), which the per-category metrics need.
+    with seven (cup), which the per-category metrics need. In a mixed library each
+    source (``ycb``, ``procedural``, ...) gets an equal share of a category's draws from
+    the pool, its models equally; with one source every model is equally likely.
     """
     by_category: dict[str, list[tuple[ObjectModel, bool]]] = {}
     for entry in pool:
@@ -39,11 +41,13 @@ def sample_instances(
     specs = []
     for _ in range(count):
         choices = by_category[categories[rng.integers(len(categories))]]
-        weights = np.array([model.weight for model, _ in choices])
-        if np.all(weights == weights[0]):
-            pick = int(rng.integers(len(choices)))  # equal weights: the draw of a one-source library
+        sources = [model.source for model, _ in choices]
+        if len(set(sources)) == 1:
+            pick = int(rng.integers(len(choices)))  # one source: every model equally likely
         else:
-            pick = int(rng.choice(len(choices), p=weights / weights.sum()))
+            per_source = {name: sources.count(name) for name in set(sources)}
+            weights = np.array([1.0 / per_source[name] for name in sources]) / len(per_source)
+            pick = int(rng.choice(len(choices), p=weights))
         model, held_out = choices[pick]
         symmetric = get_category(model.category).symmetric
         specs.append(

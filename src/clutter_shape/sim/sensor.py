@@ -81,7 +81,9 @@ class DepthNoiseConfig:
     """Mean number of random holes per view (Poisson)."""
     hole_radius_px: tuple[float, float] = (2.0, 8.0)
     focal_baseline: float = 580.0 * 0.075
-    """Focal length (px) times projector-camera baseline (m) of the disparity measurement."""
+    """Focal length (px) times projector-camera baseline (m) of the disparity measurement:
+    the infrared camera's own focal length (about 580 px), not that of the registered
+    640x480 image the rig records (525 px)."""
     disparity_step_px: float = 1.0 / 8.0
     """Sub-pixel resolution of the disparity: the depth quantisation step."""
 
@@ -142,25 +144,47 @@ class SensorConfig:
         return {"kind": self.kind} if self.kind == "ideal" else asdict(self)
 
 
-def incidence_angle(depth: np.ndarray, camera: Camera) -> np.ndarray:
-    """(h, w) angle (rad) between each pixel's ray and the surface normal, from exact depth.
+def _one_sided_slope(depth: np.ndarray, axis: int) -> np.ndarray:
+    """d depth / d pixel along ``axis``, from the neighbour on the same surface: of the
+    forward and backward differences the smaller in size, where that neighbour has depth
+    (a central difference would straddle every depth edge and read it as grazing). NaN
+    where neither neighbour has depth."""
+    valid = depth > 0
+    diff = np.diff(depth, axis=axis)
+    both = np.diff(valid.astype(np.int8), axis=axis) == 0
+    diff = np.where(both & np.take(valid, range(1, depth.shape[axis]), axis=axis), diff, np.nan)
+    pad = [(0, 0), (0, 0)]
+    pad[axis] = (1, 0)
+    backward = np.pad(diff, pad, constant_values=np.nan)
+    pad[axis] = (0, 1)
+    forward = np.pad(diff, pad, constant_values=np.nan)
+    pick_forward = np.isnan(backward) | (np.abs(forward) < np.abs(backward))
+    return np.where(pick_forward, forward, backward)
 
-    Normals come from the cross product of the back-projected points' image gradients;
-    pixels without depth, or whose neighbours lie across a depth edge, get pi / 2.
+
+def incidence_angle(depth: np.ndarray, camera: Camera) -> np.ndarray:
+    """(h, w) float32 angle (rad) between each pixel's ray and the surface normal, from exact depth.
+
+    With z(u, v) the depth, a = dz/du, b = dz/dv and the ray r = ((u - cx)/fx, (v - cy)/fy, 1),
+    the surface normal is n = (-a fx, -b fy, a fx x + b fy y + z) and cos(theta) =
+    z / (|n| |r|): no back-projected point images are needed. The slopes are one-sided
+    (:func:`_one_sided_slope`); pixels without depth, or without a neighbour on their
+    surface, get pi / 2.
     """
+    depth = np.asarray(depth, dtype=np.float32)
     height, width = depth.shape
-    u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
-    k_inv = np.linalg.inv(camera.K)
-    rays = np.stack([u, v, np.ones_like(u)], axis=-1) @ k_inv.T
-    points = rays * depth[..., None]
-    du = np.gradient(points, axis=1)
-    dv = np.gradient(points, axis=0)
-    normal = np.cross(du, dv)
-    norm = np.linalg.norm(normal, axis=-1)
-    cosine = np.abs(np.einsum("hwc,hwc->hw", normal, rays)) / np.maximum(norm * np.linalg.norm(rays, axis=-1), 1e-12)
-    angle = np.arccos(np.clip(cosine, 0.0, 1.0))
-    angle[(depth <= 0) | (norm <= 0)] = np.pi / 2
-    return angle
+    fx, fy, cx, cy = (np.float32(v) for v in (camera.K[0, 0], camera.K[1, 1], camera.K[0, 2], camera.K[1, 2]))
+    x = (np.arange(width, dtype=np.float32) - cx) / fx
+    y = (np.arange(height, dtype=np.float32)[:, None] - cy) / fy
+    a = _one_sided_slope(depth, axis=1) * fx
+    b = _one_sided_slope(depth, axis=0) * fy
+    normal_z = a * x + b * y + depth
+    length = np.sqrt(a * a + b * b + normal_z * normal_z) * np.sqrt(x * x + y * y + 1.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cosine = depth / length
+    angle = np.arccos(np.clip(np.nan_to_num(cosine, nan=0.0), 0.0, 1.0))
+    angle[depth <= 0] = np.pi / 2
+    return angle.astype(np.float32)
 
 
 def _depth_edges(depth: np.ndarray, jump: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -208,27 +232,33 @@ def kinect_depth(
     angle = incidence_angle(depth, camera)
     height, width = depth.shape
     # Lateral noise: read a displaced neighbour (edges get ragged, flat parts barely change).
-    sigma_l = config.lateral_sigma(np.where(depth > 0, angle, 0.0))
-    vv, uu = np.indices(depth.shape)
-    src_u = np.clip(np.rint(uu + rng.normal(size=depth.shape) * sigma_l), 0, width - 1).astype(np.intp)
-    src_v = np.clip(np.rint(vv + rng.normal(size=depth.shape) * sigma_l), 0, height - 1).astype(np.intp)
+    sigma_l = config.lateral_sigma(np.where(depth > 0, angle, 0.0)).astype(np.float32)
+    uu = np.arange(width, dtype=np.float32)
+    vv = np.arange(height, dtype=np.float32)[:, None]
+    shift_u = rng.standard_normal(depth.shape, dtype=np.float32) * sigma_l
+    shift_v = rng.standard_normal(depth.shape, dtype=np.float32) * sigma_l
+    src_u = np.clip(np.rint(uu + shift_u), 0, width - 1).astype(np.intp)
+    src_v = np.clip(np.rint(vv + shift_v), 0, height - 1).astype(np.intp)
     out = depth[src_v, src_u]
     out_angle = angle[src_v, src_u]
     # Depth edges: mostly lost, sometimes a mix of the near and far side (flying pixels).
     edges, near, far = _depth_edges(out, config.edge_jump)
-    draw = rng.random(depth.shape)
+    draw = rng.random(depth.shape, dtype=np.float32)
     flying = edges & (draw < config.flying_fraction)
     edge_lost = edges & ~flying & (draw < config.flying_fraction + config.edge_dropout)
-    mix = rng.random(int(flying.sum()))
+    mix = rng.random(int(flying.sum()), dtype=np.float32)
     out[flying] = mix * near[flying] + (1.0 - mix) * far[flying]
     # Axial noise.
     valid = out > 0
-    out[valid] += rng.normal(size=int(valid.sum())) * config.axial_sigma(out[valid], out_angle[valid])
+    out[valid] += rng.standard_normal(int(valid.sum()), dtype=np.float32) * config.axial_sigma(
+        out[valid], out_angle[valid]
+    )
     # Missing depth: grazing angles, thin structures, random holes.
     start, end = np.deg2rad(config.grazing_start_deg), np.deg2rad(config.grazing_end_deg)
     drop_grazing = np.clip((out_angle - start) / (end - start), 0.0, 1.0)
-    missing = rng.random(depth.shape) < drop_grazing
-    missing |= thin_structure(body, config.thin_radius_px) & (rng.random(depth.shape) < config.thin_dropout)
+    missing = rng.random(depth.shape, dtype=np.float32) < drop_grazing
+    thin = thin_structure(body, config.thin_radius_px)
+    missing |= thin & (rng.random(depth.shape, dtype=np.float32) < config.thin_dropout)
     missing |= edge_lost | _random_holes(depth.shape, config, rng)
     out[missing | (out <= 0)] = 0.0
     return config.quantise(out)
@@ -236,13 +266,13 @@ def kinect_depth(
 
 def kinect_colour(rgb: np.ndarray, config: ColourNoiseConfig, rng: np.random.Generator) -> np.ndarray:
     """(h, w, 3) uint8 colour with exposure, white balance, blur and noise."""
-    image = rgb.astype(np.float64)
+    image = rgb.astype(np.float32)
     gain = np.exp(rng.normal() * config.exposure_sigma + rng.normal(size=3) * config.white_balance_sigma)
-    image *= gain
+    image *= gain.astype(np.float32)
     sigma = rng.uniform(*config.blur_sigma_px)
     image = ndimage.gaussian_filter(image, sigma=(sigma, sigma, 0.0), mode="nearest")
-    noise_sigma = np.sqrt(config.read_noise**2 + config.shot_noise * np.clip(image, 0.0, 255.0))
-    image += rng.normal(size=image.shape) * noise_sigma
+    noise_sigma = np.sqrt(np.float32(config.read_noise**2) + np.float32(config.shot_noise) * np.clip(image, 0.0, 255.0))
+    image += rng.standard_normal(image.shape, dtype=np.float32) * noise_sigma
     return np.clip(np.rint(image), 0, 255).astype(np.uint8)
 
 
