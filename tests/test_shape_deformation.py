@@ -7,12 +7,12 @@ import pytest
 import torch
 import trimesh
 
+from clutter_shape.geometry.chamfer import chamfer_torch as chamfer
 from clutter_shape.objects.categories import CATEGORY_NAMES
 from clutter_shape.objects.deformation import Deformation, deform_vertices
 from clutter_shape.objects.library import load_library
 from clutter_shape.shape.deform import SurfaceSampler, deform
 from clutter_shape.shape.templates import build_template, load_templates
-from clutter_shape.shape.train import chamfer
 
 
 def paper_deformation(v: np.ndarray, alpha: np.ndarray, eps: float) -> np.ndarray:

@@ -235,7 +235,7 @@ def test_training_runs_validates_and_resumes(tiny_dataset, tmp_path, monkeypatch
         saves.append(path)
         raise KeyboardInterrupt
 
-    monkeypatch.setattr("clutter_shape.shape.train.save_torch", save_then_stop)
+    monkeypatch.setattr("clutter_shape.training.checkpoint.save_torch", save_then_stop)
     with pytest.raises(KeyboardInterrupt):
         train_shape(tiny_dataset, tmp_path / "b.pt", config, SMALL, progress=False)
     monkeypatch.undo()

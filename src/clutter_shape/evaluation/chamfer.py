@@ -1,21 +1,16 @@
-"""Chamfer distance between point sets (spec section 4, paper Table I)."""
+"""Chamfer distance between point sets (spec section 4, paper Table I): the distance itself
+is ``geometry.chamfer`` (re-exported here); this module adds how evaluation samples it."""
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
+
+from clutter_shape.geometry.chamfer import chamfer_distance
+
+__all__ = ["CD_POINTS", "chamfer_distance", "subsample"]
 
 CD_POINTS = 4096
 """Points on each surface the spec's chamfer distance uses."""
-
-
-def chamfer_distance(a: np.ndarray, b: np.ndarray) -> float:
-    """mean_a min_b |a-b|^2 + mean_b min_a |a-b|^2, in the squared unit of the points."""
-    if len(a) == 0 or len(b) == 0:
-        raise ValueError("chamfer distance needs two non-empty point sets")
-    ab, _ = cKDTree(b).query(a, workers=-1)
-    ba, _ = cKDTree(a).query(b, workers=-1)
-    return float(np.mean(ab**2) + np.mean(ba**2))
 
 
 def subsample(points: np.ndarray, count: int = CD_POINTS, seed: int = 0) -> np.ndarray:

@@ -1,7 +1,7 @@
 """Model files: one torch file with the weights, the configuration and the category list.
 
 Model files load with ``torch.load(weights_only=True)``, so a model file cannot run code.
-(Training checkpoints hold optimizer state and are the user's own files: they load fully.)
+(Training checkpoints load the same way: see ``clutter_shape.training.checkpoint``.)
 """
 
 from __future__ import annotations

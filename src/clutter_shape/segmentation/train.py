@@ -1,18 +1,15 @@
 """Training the point network: semantic cross-entropy plus offset regression (SoftGroup's
-point-wise losses), validation mAP after every epoch, checkpoints and resume."""
+point-wise losses), validation mAP after every epoch. Two stages of the training engine
+(checkpoints and resume): the proposal refiner once, then the backbone in epochs."""
 
 from __future__ import annotations
 
-import time
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch.nn import functional as F
-from tqdm import tqdm
 
-from clutter_shape.dataset.reader import train_val_scenes
 from clutter_shape.evaluation.segmentation_ap import SceneInstances, segmentation_ap
 from clutter_shape.objects.categories import CATEGORY_NAMES
 from clutter_shape.segmentation.config import PointSegConfig, TrainConfig
@@ -22,15 +19,7 @@ from clutter_shape.segmentation.pointnet import PointSegNet, estimate_normals, h
 from clutter_shape.segmentation.predict import instances_from_outputs
 from clutter_shape.segmentation.refine import ProposalExamples, ProposalNet, train_refiner
 from clutter_shape.segmentation.samples import CloudSample, load_samples
-from clutter_shape.torch_io import (
-    check_device,
-    checkpoint_path,
-    deterministic,
-    one_cycle,
-    resume,
-    save_torch,
-    training_state,
-)
+from clutter_shape.training import Batch, Epochs, Fit, Once, Run, fit
 
 
 def _rotation_z(angle: float, flip: bool) -> np.ndarray:
@@ -96,7 +85,6 @@ def validation_ap(
     network: PointSegNet, refiner: ProposalNet | None, config: PointSegConfig, items: list[_Prepared], device: str
 ) -> dict:
     """mAP / AP25 / AP50 (0..1) of the full method on prepared validation scenes."""
-    network.eval()
     scenes = []
     with torch.no_grad():
         for item in items:
@@ -115,7 +103,6 @@ def validation_ap(
                     item.sample.instance, item.sample.instance_category, found.instance, found.category, found.score
                 )
             )
-    network.train()
     result = segmentation_ap(scenes, CATEGORY_NAMES)
     return {"mAP": result.mAP, "AP25": result.AP25, "AP50": result.AP50}
 
@@ -127,97 +114,77 @@ def train_point_segmentation(
     config: PointSegConfig | None = None,
     progress: bool = True,
 ) -> dict:
-    """Train on ``dataset/train``, validate on ``dataset/val``, write the model to ``out``.
-
-    A checkpoint (``out`` + ``.checkpoint``) is written after every epoch; a rerun with the
-    same settings resumes from it. The run is reproducible for a seed on one device.
-    """
-    with deterministic():
-        return _train(dataset, out, train or TrainConfig(), config or PointSegConfig(), progress)
-
-
-def _train(dataset: Path, out: Path, train: TrainConfig, config: PointSegConfig, progress: bool) -> dict:
-    device = train.device
-    check_device(device)
-    train_dirs, val_dirs = train_val_scenes(dataset, train.max_train_scenes, train.val_scenes)
-
-    torch.manual_seed(train.seed)
-    started = time.perf_counter()
-    say = (lambda text: tqdm.write(text)) if progress else (lambda text: None)
-    say(f"fusing {len(train_dirs)} training and {len(val_dirs)} validation scenes ...")
-    train_items = [_Prepared(s, config) for s in load_samples(train_dirs)]
-    val_items = [_Prepared(s, config) for s in load_samples(val_dirs)]
-
-    network = PointSegNet(config.network, len(CATEGORY_NAMES)).to(device)
-    steps_per_epoch = int(np.ceil(len(train_items) / train.scenes_per_step))
-    optimizer, scheduler = one_cycle(network, train.learning_rate, train.weight_decay, train.epochs * steps_per_epoch)
-    settings = {"train": asdict(train), "config": config.to_json(), "scenes": [d.name for d in train_dirs]}
-    checkpoint = checkpoint_path(out)
-    state, history, first_epoch = resume(checkpoint, settings, network, optimizer, scheduler, _same_run)
-    if first_epoch:
-        say(f"resuming from {checkpoint} after epoch {first_epoch}")
-    refiner = ProposalNet(len(CATEGORY_NAMES), config.refine.width).to(device)
-    if state.get("refiner") is not None:
-        refiner.load_state_dict(state["refiner"])
-        refiner.eval()
-    else:
-        # The refiner learns from ground-truth instances only, so it trains before (and
-        # independently of) the backbone, and every epoch is validated with it.
-        examples = ProposalExamples([item.sample for item in train_items], config.grouping.min_points)
-        say(f"training the proposal refiner on {len(examples)} instances ...")
-        refiner = train_refiner(examples, len(CATEGORY_NAMES), config.refine, device, say)
-        state = {**state, "refiner": refiner.state_dict()}
-        if first_epoch:
-            save_torch(checkpoint, {**state, "settings": settings})
-    if "torch_rng" in state:
-        torch.set_rng_state(state["torch_rng"])
-    else:
-        torch.manual_seed(train.seed)
-
-    network.train()
-    for epoch in range(first_epoch, train.epochs):
-        rng = np.random.default_rng([train.seed, epoch])
-        order = rng.permutation(len(train_items))
-        losses = []
-        bar = tqdm(range(steps_per_epoch), desc=f"epoch {epoch + 1}/{train.epochs}", unit="step", disable=not progress)
-        for step in bar:
-            chosen = [train_items[i] for i in order[step * train.scenes_per_step : (step + 1) * train.scenes_per_step]]
-            features, hierarchy, semantic, offsets = _batch(chosen, rng)
-            outputs = network(torch.from_numpy(features).to(device), hierarchy_tensors(hierarchy, device))
-            loss = point_losses(
-                outputs,
-                torch.from_numpy(semantic).to(device),
-                torch.from_numpy(offsets).to(device),
-                train.offset_weight,
-            )
-            optimizer.zero_grad(set_to_none=True)
-            loss["total"].backward()
-            optimizer.step()
-            scheduler.step()
-            losses.append({k: float(v.detach()) for k, v in loss.items()})
-            bar.set_postfix(loss=f"{losses[-1]['total']:.3f}")
-        metrics = validation_ap(network, refiner, config, val_items, device)
-        record = {"epoch": epoch + 1, **{k: float(np.mean([step[k] for step in losses])) for k in losses[0]}, **metrics}
-        history.append(record)
-        say(
-            f"epoch {epoch + 1}: loss {record['total']:.3f} (semantic {record['semantic']:.3f}, offset "
-            f"{record['offset']:.3f}) | val mAP {100 * metrics['mAP']:.1f} AP25 {100 * metrics['AP25']:.1f} "
-            f"AP50 {100 * metrics['AP50']:.1f}"
-        )
-        state = training_state(settings, network, optimizer, scheduler, history, refiner=refiner.state_dict())
-        save_torch(checkpoint, state)
-    final = validation_ap(network, refiner, config, val_items, device)
-    training = {
-        "final_val": final,
-        "dataset": str(dataset),
-        "train_scenes": len(train_dirs),
-        "val_scenes": len(val_dirs),
-        "settings": asdict(train),
-        "history": history,
-        "seconds": time.perf_counter() - started,
-    }
-    save_model(out, network, config, training, refiner)
+    """Train the refiner, then the backbone on ``dataset/train`` (mAP on ``dataset/val``
+    after every epoch), and write the model to ``out``; checkpoints and resume as the
+    training engine does them (docs/training.md)."""
+    train, config = train or TrainConfig(), config or PointSegConfig()
+    run = Run.open(dataset, out, train, progress)
+    run.settings["config"] = config.to_json()
+    run.same_run = _same_run
+    run.say(f"fusing {len(run.train_dirs)} training and {len(run.val_dirs)} validation scenes ...")
+    train_items, val_items = ([_Prepared(s, config) for s in load_samples(d)] for d in (run.train_dirs, run.val_dirs))
+    hooks = _PointHooks(train, config, train_items, val_items)
+    result = fit(
+        run,
+        [
+            Once("refiner", hooks.train_refiner, hooks.restore_refiner),
+            Epochs("backbone", hooks, train.epochs, train.scenes_per_step, train.learning_rate, train.weight_decay),
+        ],
+    )
+    trained = result.trained["backbone"]
+    training = result.record("backbone", final_val=trained.metrics)
+    save_model(out, trained.network, config, training, hooks.refiner)
     return training
+
+
+class _PointHooks:
+    """The point network's hooks for the training engine. The refiner learns from ground-truth
+    instances only, so it trains before (and independently of) the backbone, and every epoch
+    is validated with it."""
+
+    def __init__(self, train: TrainConfig, config: PointSegConfig, items: list[_Prepared], val_items: list[_Prepared]):
+        self.train, self.config, self.items, self.val_items = train, config, items, val_items
+        self.refiner: ProposalNet | None = None
+
+    def train_refiner(self, result: Fit) -> dict:
+        examples = ProposalExamples([item.sample for item in self.items], self.config.grouping.min_points)
+        result.run.say(f"training the proposal refiner on {len(examples)} instances ...")
+        self.refiner = train_refiner(
+            examples, len(CATEGORY_NAMES), self.config.refine, self.train.device, result.run.say
+        )
+        return {"network": self.refiner.state_dict()}
+
+    def restore_refiner(self, state: dict) -> None:
+        self.refiner = ProposalNet(len(CATEGORY_NAMES), self.config.refine.width).to(self.train.device)
+        self.refiner.load_state_dict(state["network"])
+        self.refiner.eval()
+
+    def examples(self) -> int:
+        return len(self.items)
+
+    def build(self) -> PointSegNet:
+        return PointSegNet(self.config.network, len(CATEGORY_NAMES))
+
+    def loss(self, network: PointSegNet, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
+        device = self.train.device
+        features, hierarchy, semantic, offsets = _batch([self.items[i] for i in batch.indices], batch.rng)
+        outputs = network(torch.from_numpy(features).to(device), hierarchy_tensors(hierarchy, device))
+        loss = point_losses(
+            outputs,
+            torch.from_numpy(semantic).to(device),
+            torch.from_numpy(offsets).to(device),
+            self.train.offset_weight,
+        )
+        return loss["total"], {k: float(v.detach()) for k, v in loss.items()}
+
+    def validate(self, network: PointSegNet) -> dict[str, float]:
+        return validation_ap(network, self.refiner, self.config, self.val_items, self.train.device)
+
+    def summary(self, record: dict) -> str:
+        return (
+            f"loss {record['total']:.3f} (semantic {record['semantic']:.3f}, offset {record['offset']:.3f}) | "
+            f"val mAP {100 * record['mAP']:.1f} AP25 {100 * record['AP25']:.1f} AP50 {100 * record['AP50']:.1f}"
+        )
 
 
 def _same_run(saved: dict, current: dict) -> bool:

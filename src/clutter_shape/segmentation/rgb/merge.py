@@ -21,6 +21,7 @@ from scipy.spatial import cKDTree
 
 from clutter_shape.dataset.predictions import Segmentation
 from clutter_shape.dataset.reader import ViewData
+from clutter_shape.geometry.chamfer import chamfer_distance
 from clutter_shape.geometry.projection import project_to_view
 from clutter_shape.segmentation.rgb.config import MergeConfig
 from clutter_shape.segmentation.rgb.detect import ViewMasks
@@ -81,15 +82,6 @@ def partitions(
     return out
 
 
-def chamfer(a: np.ndarray, b: np.ndarray, tree_a: cKDTree, tree_b: cKDTree, samples: int) -> float:
-    """Spec chamfer distance between point sets ``a`` and ``b`` (m^2), with their trees. Each
-    mean is taken over evenly strided points of its side, ``samples`` to twice as many
-    (against the whole other side): an estimate that keeps merging fast as partitions grow."""
-    ab, _ = tree_b.query(a[:: max(1, len(a) // samples)])
-    ba, _ = tree_a.query(b[:: max(1, len(b) // samples)])
-    return float(np.mean(ab**2) + np.mean(ba**2))
-
-
 def merge_partitions(
     cloud_points: np.ndarray,
     parts: list[Partition],
@@ -100,6 +92,8 @@ def merge_partitions(
     """Unite partitions of one category (of any, with ``across_categories``) and disjoint views
     while the closest pair is below h.
 
+    The distance is the spec's chamfer distance, each mean over ``samples`` to twice as many
+    evenly strided points of its side (an estimate that keeps merging fast as partitions grow).
     Each point of one set is at least the gap between the two sets' bounding boxes from the
     other set, so chamfer >= 2 gap^2: pairs farther apart than that cannot unite and are not
     measured.
@@ -118,7 +112,9 @@ def merge_partitions(
         gap = np.maximum(0.0, np.maximum(boxes[i, :3] - boxes[j, 3:], boxes[j, :3] - boxes[i, 3:]))
         if 2.0 * float(gap @ gap) >= threshold:
             return np.inf
-        return chamfer(cloud_points[a.points], cloud_points[b.points], trees[i], trees[j], samples)
+        return chamfer_distance(
+            cloud_points[a.points], cloud_points[b.points], trees[i], trees[j], samples=samples, workers=1
+        )
 
     distance = np.full((n, n), np.inf)
     for i in range(n):

@@ -1,19 +1,18 @@
 """Training the 2D network on the views of simulated scenes, validating 2D mask AP after every
 epoch, then tuning the mask erosion and the merging threshold h on the validation scenes'
-fused clouds."""
+fused clouds: two stages of the training engine (the network in epochs, then the tuning,
+redone on every run since merging settings may change without retraining)."""
 
 from __future__ import annotations
 
 import itertools
-import time
 from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
-from clutter_shape.dataset.reader import load_scene, train_val_scenes
+from clutter_shape.dataset.reader import load_scene
 from clutter_shape.evaluation.mask_ap import view_instances
 from clutter_shape.evaluation.segmentation_ap import SceneInstances, SegmentationAPConfig, segmentation_ap
 from clutter_shape.objects.categories import CATEGORY_NAMES
@@ -26,15 +25,7 @@ from clutter_shape.segmentation.rgb.network import ImageInstanceNet
 from clutter_shape.segmentation.rgb.predict import RGBSegmenter
 from clutter_shape.segmentation.rgb.targets import build_targets, losses
 from clutter_shape.segmentation.samples import load_sample
-from clutter_shape.torch_io import (
-    check_device,
-    checkpoint_path,
-    deterministic,
-    one_cycle,
-    resume,
-    save_torch,
-    training_state,
-)
+from clutter_shape.training import Batch, Epochs, Fit, Once, Run, fit
 
 THRESHOLDS = (1e-4, 2e-4, 4e-4, 8e-4, 1.6e-3, 3.2e-3, 6.4e-3, 1.28e-2, 2.56e-2)
 """Candidate merging thresholds h (chamfer distance, m^2) tried on the validation scenes."""
@@ -78,7 +69,6 @@ def mask_ap(
     network: ImageInstanceNet, config: RGBSegConfig, views: list[ViewImage], device: str, min_pixels: int
 ) -> dict:
     """2D mask AP of labelled views at the network's resolution."""
-    network.eval()
     scenes = []
     with torch.no_grad():
         for start in range(0, len(views), 8):
@@ -87,7 +77,6 @@ def mask_ap(
             for i, view in enumerate(chunk):
                 found = detect(outputs, i, config.detect, view.labels.shape)
                 scenes.append(view_instances(found.labels, found.category, found.score, view.labels, view.categories))
-    network.train()
     result = segmentation_ap(scenes, CATEGORY_NAMES, SegmentationAPConfig(min_gt_points=min_pixels))
     return {"mask_mAP": result.mAP, "mask_AP50": result.AP50}
 
@@ -142,87 +131,68 @@ def train_rgb_segmentation(
     config: RGBSegConfig | None = None,
     progress: bool = True,
 ) -> dict:
-    """Train on the views of ``dataset/train``, validate on ``dataset/val``, write ``out``.
-
-    A checkpoint (``out`` + ``.checkpoint``) is written after every epoch; a rerun with the
-    same settings resumes from it. The run is reproducible for a seed on one device.
-    """
-    with deterministic():
-        return _train(dataset, out, train or ImageTrainConfig(), config or RGBSegConfig(), progress)
-
-
-def _train(dataset: Path, out: Path, train: ImageTrainConfig, config: RGBSegConfig, progress: bool) -> dict:
-    device = train.device
-    check_device(device)
-    train_dirs, val_dirs = train_val_scenes(dataset, train.max_train_scenes, train.val_scenes)
-    started = time.perf_counter()
-    say = (lambda text: tqdm.write(text)) if progress else (lambda text: None)
-    say(f"reading the views of {len(train_dirs)} training and {len(val_dirs)} validation scenes ...")
-    train_views = load_view_images(train_dirs, config.network, progress)
-    val_views = load_view_images(val_dirs, config.network, progress)
-
-    torch.manual_seed(train.seed)
-    network = ImageInstanceNet(config.network, len(CATEGORY_NAMES)).to(device)
-    steps_per_epoch = int(np.ceil(len(train_views) / train.batch_size))
-    optimizer, scheduler = one_cycle(network, train.learning_rate, train.weight_decay, train.epochs * steps_per_epoch)
+    """Train on the views of ``dataset/train`` (2D mask AP of ``dataset/val`` after every
+    epoch), tune the merging on the validation scenes, write ``out``; checkpoints and
+    resume as the training engine does them (docs/training.md)."""
+    train, config = train or ImageTrainConfig(), config or RGBSegConfig()
+    run = Run.open(dataset, out, train, progress)
     # Only what shapes the weights: merging and decoding settings may change without retraining.
-    settings = {"train": asdict(train), "network": asdict(config.network), "scenes": [d.name for d in train_dirs]}
-    checkpoint = checkpoint_path(out)
-    state, history, first_epoch = resume(checkpoint, settings, network, optimizer, scheduler)
-    earlier = float(state.get("seconds", 0.0))  # time spent by the runs this one resumes
-    if first_epoch:
-        say(f"resuming from {checkpoint} after epoch {first_epoch}")
-
-    network.train()
-    for epoch in range(first_epoch, train.epochs):
-        rng = np.random.default_rng([train.seed, epoch])
-        order = rng.permutation(len(train_views))
-        records = []
-        bar = tqdm(range(steps_per_epoch), desc=f"epoch {epoch + 1}/{train.epochs}", unit="step", disable=not progress)
-        for step in bar:
-            chosen = [
-                augment(train_views[i], rng, train)
-                for i in order[step * train.batch_size : (step + 1) * train.batch_size]
-            ]
-            targets = build_targets(chosen, len(CATEGORY_NAMES), train.min_pixels)
-            outputs = network(network_input(chosen, config.network).to(device))
-            loss = losses(outputs, targets, train.mask_weight, train.size_weight)
-            optimizer.zero_grad(set_to_none=True)
-            loss["total"].backward()
-            optimizer.step()
-            scheduler.step()
-            records.append({k: float(v.detach()) for k, v in loss.items()})
-            bar.set_postfix(loss=f"{records[-1]['total']:.3f}")
-        metrics = mask_ap(network, config, val_views, device, train.min_pixels)
-        record = {"epoch": epoch + 1, **{k: float(np.mean([r[k] for r in records])) for k in records[0]}, **metrics}
-        history.append(record)
-        say(
-            f"epoch {epoch + 1}: loss {record['total']:.3f} (heatmap {record['heatmap']:.3f}, box {record['box']:.3f}, "
-            f"mask {record['mask']:.3f}) | val 2D mask mAP {100 * metrics['mask_mAP']:.1f} "
-            f"AP50 {100 * metrics['mask_AP50']:.1f}"
-        )
-        seconds = earlier + time.perf_counter() - started
-        save_torch(checkpoint, training_state(settings, network, optimizer, scheduler, history, seconds=seconds))
-
-    network.eval()
-    save_rgb_model(out, network, config, {"history": history})  # so the segmenter can load it for tuning
-    say("tuning the mask erosion, the category rule and h of the merging on the validation scenes ...")
-    best, tuning = tune_merging(RGBSegmenter(out, device), val_dirs, say)
+    run.settings["network"] = asdict(config.network)
+    run.say(f"reading the views of {len(run.train_dirs)} training and {len(run.val_dirs)} validation scenes ...")
+    hooks = _RGBHooks(
+        train, config, *(load_view_images(d, config.network, progress) for d in (run.train_dirs, run.val_dirs))
+    )
+    result = fit(
+        run,
+        [
+            Epochs("network", hooks, train.epochs, train.batch_size, train.learning_rate, train.weight_decay),
+            Once("merge tuning", hooks.tune),
+        ],
+    )
+    trained, tuned = result.trained["network"], result.results["merge tuning"]
+    best, tuning = tuned["best"], tuned["tuning"]
     config = replace(config, merge=replace(config.merge, **best))
     rule = "any category" if best["across_categories"] else "one category"
     chosen = f"erosion {best['erosion']}, {rule}, h {best['chamfer_threshold']:g}"
-    training = {
-        "dataset": str(dataset),
-        "train_scenes": len(train_dirs),
-        "train_views": len(train_views),
-        "val_scenes": len(val_dirs),
-        "settings": asdict(train),
-        "history": history,
-        "merge_tuning": tuning,
-        **best,
-        "final_val": {**(history[-1] if history else {}), **tuning[chosen]},
-        "seconds": earlier + time.perf_counter() - started,
-        "resumed_after_epoch": first_epoch,  # 0: all in this run
-    }
-    save_rgb_model(out, network, config, training)
+    final = {**(trained.history[-1] if trained.history else {}), **tuning[chosen]}
+    training = result.record("network", train_views=len(hooks.views), merge_tuning=tuning, **best, final_val=final)
+    save_rgb_model(out, trained.network, config, training)
     return training
+
+
+class _RGBHooks:
+    """The 2D network's hooks for the training engine, and the merge tuning after it."""
+
+    def __init__(self, train: ImageTrainConfig, config: RGBSegConfig, views: list[ViewImage], val: list[ViewImage]):
+        self.train, self.config, self.views, self.val_views = train, config, views, val
+
+    def examples(self) -> int:
+        return len(self.views)
+
+    def build(self) -> ImageInstanceNet:
+        return ImageInstanceNet(self.config.network, len(CATEGORY_NAMES))
+
+    def loss(self, network: ImageInstanceNet, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
+        train = self.train
+        chosen = [augment(self.views[i], batch.rng, train) for i in batch.indices]
+        targets = build_targets(chosen, len(CATEGORY_NAMES), train.min_pixels)
+        outputs = network(network_input(chosen, self.config.network).to(train.device))
+        loss = losses(outputs, targets, train.mask_weight, train.size_weight)
+        return loss["total"], {k: float(v.detach()) for k, v in loss.items()}
+
+    def validate(self, network: ImageInstanceNet) -> dict[str, float]:
+        return mask_ap(network, self.config, self.val_views, self.train.device, self.train.min_pixels)
+
+    def summary(self, record: dict) -> str:
+        return (
+            f"loss {record['total']:.3f} (heatmap {record['heatmap']:.3f}, box {record['box']:.3f}, "
+            f"mask {record['mask']:.3f}) | val 2D mask mAP {100 * record['mask_mAP']:.1f} "
+            f"AP50 {100 * record['mask_AP50']:.1f}"
+        )
+
+    def tune(self, result: Fit) -> dict:
+        run, trained = result.run, result.trained["network"]
+        save_rgb_model(run.out, trained.network, self.config, {"history": trained.history})  # for the segmenter
+        run.say("tuning the mask erosion, the category rule and h of the merging on the validation scenes ...")
+        best, tuning = tune_merging(RGBSegmenter(run.out, self.train.device), run.val_dirs, run.say)
+        return {"best": best, "tuning": tuning}

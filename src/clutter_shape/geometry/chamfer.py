@@ -1,0 +1,53 @@
+"""The spec's chamfer distance (section 4, paper Table I), defined once:
+
+    CD(A, B) = mean_a min_b |a - b|^2 + mean_b min_a |a - b|^2
+
+in the squared unit of the points, computed two ways on the same definition:
+``chamfer_distance`` with k-d trees on numpy arrays (the metric, and the merging of the RGB
+branch, which keeps its trees and may average over strided subsets), and ``chamfer_torch``,
+batched and differentiable (the shape regressor's training loss).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+
+def _both_ways(squared_ab, squared_ba):
+    """The definition, from the squared nearest distances of each side to the other (numpy
+    arrays or torch tensors; means over the last axis)."""
+    return squared_ab.mean(-1) + squared_ba.mean(-1)
+
+
+def chamfer_distance(
+    a: np.ndarray,
+    b: np.ndarray,
+    tree_a: cKDTree | None = None,
+    tree_b: cKDTree | None = None,
+    samples: int | None = None,
+    workers: int = -1,
+) -> float:
+    """CD between point sets ``a`` (n, 3) and ``b`` (m, 3), by nearest-neighbour queries.
+
+    ``tree_a``/``tree_b``: prebuilt trees of ``a``/``b`` (built here when not given). With
+    ``samples``, each mean is taken over evenly strided points of its side, ``samples`` to
+    twice as many (against the whole other side): an estimate that stays fast for large sets.
+    """
+    if len(a) == 0 or len(b) == 0:
+        raise ValueError("chamfer distance needs two non-empty point sets")
+    tree_a = cKDTree(a) if tree_a is None else tree_a
+    tree_b = cKDTree(b) if tree_b is None else tree_b
+    if samples is not None:
+        a, b = a[:: max(1, len(a) // samples)], b[:: max(1, len(b) // samples)]
+    ab, _ = tree_b.query(a, workers=workers)
+    ba, _ = tree_a.query(b, workers=workers)
+    return float(_both_ways(ab**2, ba**2))
+
+
+def chamfer_torch(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """CD between ``a`` (..., n, 3) and ``b`` (..., m, 3) by all pairwise distances:
+    shape (...), differentiable (for (B, n, 3) inputs: one distance per batch row)."""
+    distance = torch.cdist(a, b).square()
+    return _both_ways(distance.min(dim=-1).values, distance.min(dim=-2).values)

@@ -1,0 +1,287 @@
+"""One training engine for every learned stage (see docs/training.md).
+
+A trainer opens a ``Run`` (device check, train/val split, settings, seed), loads its data,
+and hands ``fit`` its stages in order:
+
+- ``Epochs``: a network trained in epochs by AdamW with a one-cycle schedule, through the
+  per-model ``EpochHooks`` (build the network, the loss of a batch of examples, validate,
+  describe an epoch). After every epoch the engine validates, prints a line and rewrites the
+  checkpoint beside the model file.
+- ``Once``: work done once (a refiner trained before the backbone, the tuning of settings
+  after the network). With ``restore`` its result is kept in the checkpoint and a resumed run
+  restores it instead of redoing it; without, it reruns every time.
+
+A rerun with the same settings resumes from the checkpoint; the elapsed time adds up over
+the runs. The engine owns the device, the epoch's example order and batching, the optimiser
+step and the checkpoint, so a data-parallel wrapper (torch DDP) would slot in there: shard
+``order`` by rank, wrap the network, save on rank 0 (not done: training is CPU-first).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import operator
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from clutter_shape.dataset.reader import train_val_scenes
+from clutter_shape.torch_io import check_device
+from clutter_shape.training.checkpoint import checkpoint_path, read_checkpoint, refuse_resume, write_checkpoint
+
+
+@contextlib.contextmanager
+def deterministic() -> Iterator[None]:
+    """Scatter-style backward passes (neighbour gathers, max-pooling) otherwise add in a
+    thread-dependent order, and a seed would give a close but not identical model."""
+    before = torch.are_deterministic_algorithms_enabled()
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    try:
+        yield
+    finally:
+        torch.use_deterministic_algorithms(before)
+
+
+def one_cycle(
+    network: torch.nn.Module, learning_rate: float, weight_decay: float, total_steps: int
+) -> tuple[torch.optim.Optimizer, torch.optim.lr_scheduler.OneCycleLR]:
+    """AdamW with a one-cycle schedule (10% warm-up), as every stage trains."""
+    optimizer = torch.optim.AdamW(network.parameters(), lr=learning_rate, weight_decay=weight_decay)
+    scheduler = torch.optim.lr_scheduler.OneCycleLR(
+        optimizer, max_lr=learning_rate, total_steps=total_steps, pct_start=0.1
+    )
+    return optimizer, scheduler
+
+
+@dataclass
+class Run:
+    """One training run: where it reads and writes, its split, seed, device and settings."""
+
+    dataset: Path
+    out: Path
+    train: Any
+    """The trainer's settings dataclass (epochs, seed, device, max_train_scenes, val_scenes, ...)."""
+    train_dirs: list[Path]
+    val_dirs: list[Path]
+    progress: bool = True
+    settings: dict = field(default_factory=dict)
+    """What a checkpoint must match to be resumed (trainers add their model settings)."""
+    same_run: Callable[[dict, dict], bool] = operator.eq
+    """Whether a checkpoint's settings continue this run's."""
+    started: float = field(default_factory=time.perf_counter)
+
+    @classmethod
+    def open(cls, dataset: Path, out: Path, train: Any, progress: bool = True) -> Run:
+        """Check the device and pick the split (``train.max_train_scenes``, ``train.val_scenes``)."""
+        check_device(train.device)
+        train_dirs, val_dirs = train_val_scenes(dataset, train.max_train_scenes, train.val_scenes)
+        settings = {"train": asdict(train), "scenes": [d.name for d in train_dirs]}
+        return cls(Path(dataset), Path(out), train, train_dirs, val_dirs, progress, settings)
+
+    @property
+    def device(self) -> str:
+        return self.train.device
+
+    @property
+    def seed(self) -> int:
+        return self.train.seed
+
+    @property
+    def checkpoint(self) -> Path:
+        return checkpoint_path(self.out)
+
+    def say(self, text: str) -> None:
+        if self.progress:
+            tqdm.write(text)
+
+
+@dataclass
+class Batch:
+    """The examples of one optimiser step, with the epoch's random streams (seeded by the
+    seed and the epoch, so a resumed epoch draws the same augmentations)."""
+
+    epoch: int
+    indices: np.ndarray
+    rng: np.random.Generator
+    generator: torch.Generator
+
+
+class EpochHooks(Protocol):
+    """What a model supplies to be trained in epochs."""
+
+    def examples(self) -> int:
+        """How many training examples an epoch goes through."""
+
+    def build(self) -> torch.nn.Module:
+        """A fresh network (torch is seeded just before; the engine moves it to the device)."""
+
+    def loss(self, network: torch.nn.Module, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
+        """The loss to minimise on ``batch.indices``, and the values to log (averaged over the
+        epoch into its history record; the first one shows on the progress bar)."""
+
+    def validate(self, network: torch.nn.Module) -> dict[str, float]:
+        """Validation metrics after an epoch (the network is in eval mode, without gradients)."""
+
+    def summary(self, record: dict) -> str:
+        """The epoch's printed line after "epoch N: ", from its history record."""
+
+
+@dataclass
+class Epochs:
+    """A stage trained in epochs (AdamW, one-cycle schedule with 10% warm-up)."""
+
+    name: str
+    hooks: EpochHooks
+    epochs: int
+    batch_size: int
+    learning_rate: float
+    weight_decay: float
+
+
+@dataclass
+class Once:
+    """A stage run once. ``run`` returns its state (tensors and JSON-able values); with
+    ``restore`` that state is kept in the checkpoint and restored on resume instead of rerun."""
+
+    name: str
+    run: Callable[[Fit], dict]
+    restore: Callable[[dict], None] | None = None
+
+
+@dataclass
+class Trained:
+    """What an epoch stage left: its network (eval mode), history and last validation."""
+
+    network: torch.nn.Module
+    history: list[dict]
+    metrics: dict[str, float]
+    resumed_after_epoch: int
+    """Epochs done by earlier runs (0: all trained in this one)."""
+
+
+@dataclass
+class Fit:
+    """The outcome of ``fit``: the trained stages and the results of the one-shot stages."""
+
+    run: Run
+    trained: dict[str, Trained] = field(default_factory=dict)
+    results: dict[str, dict] = field(default_factory=dict)
+    earlier_seconds: float = 0.0
+
+    @property
+    def seconds(self) -> float:
+        """Training time so far, the runs this one resumes included."""
+        return self.earlier_seconds + time.perf_counter() - self.run.started
+
+    def record(self, stage: str, **extra: object) -> dict:
+        """The training record written into the model file: split, settings, ``stage``'s
+        history, time, and the trainer's ``extra`` entries."""
+        run, trained = self.run, self.trained[stage]
+        return {
+            "dataset": str(run.dataset),
+            "train_scenes": len(run.train_dirs),
+            "val_scenes": len(run.val_dirs),
+            "settings": asdict(run.train),
+            "history": trained.history,
+            **extra,
+            "seconds": self.seconds,
+            "resumed_after_epoch": trained.resumed_after_epoch,
+        }
+
+
+def fit(run: Run, stages: Sequence[Epochs | Once]) -> Fit:
+    """Run ``stages`` in order with deterministic torch algorithms, resuming from the checkpoint."""
+    with deterministic():
+        saved = read_checkpoint(run.checkpoint, run.settings, run.same_run)
+        done = dict(saved.get("stages", {}))
+        result = Fit(run, earlier_seconds=float(saved.get("seconds", 0.0)))
+        torch.manual_seed(run.seed)
+        for stage in stages:
+            if isinstance(stage, Once):
+                _once(run, stage, done, result)
+            else:
+                result.trained[stage.name] = _epochs(run, stage, done, result)
+        return result
+
+
+def _save(run: Run, done: dict, result: Fit) -> None:
+    write_checkpoint(run.checkpoint, run.settings, done, result.seconds)
+
+
+def _once(run: Run, stage: Once, done: dict, result: Fit) -> None:
+    if stage.restore is not None and stage.name in done:
+        try:
+            stage.restore(done[stage.name])
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            raise refuse_resume(run.checkpoint, exc) from None
+        result.results[stage.name] = done[stage.name]
+        return
+    state = stage.run(result)
+    result.results[stage.name] = state
+    if stage.restore is not None:
+        done[stage.name] = state
+        _save(run, done, result)
+
+
+def _epochs(run: Run, stage: Epochs, done: dict, result: Fit) -> Trained:
+    hooks = stage.hooks
+    torch.manual_seed(run.seed)
+    network = hooks.build().to(run.device)
+    steps = int(np.ceil(hooks.examples() / stage.batch_size))
+    optimizer, scheduler = one_cycle(network, stage.learning_rate, stage.weight_decay, stage.epochs * steps)
+    history: list[dict] = []
+    metrics: dict[str, float] = {}
+    first = 0
+    if stage.name in done:
+        state = done[stage.name]
+        try:
+            network.load_state_dict(state["network"])
+            optimizer.load_state_dict(state["optimizer"])
+            scheduler.load_state_dict(state["scheduler"])
+            torch.set_rng_state(state["torch_rng"])
+            history, metrics, first = list(state["history"]), dict(state["metrics"]), int(state["epoch"])
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            raise refuse_resume(run.checkpoint, exc) from None
+        run.say(f"resuming from {run.checkpoint} after epoch {first} of {stage.name}")
+
+    network.train()
+    for epoch in range(first, stage.epochs):
+        rng = np.random.default_rng([run.seed, epoch])
+        generator = torch.Generator().manual_seed(run.seed * 1000 + epoch)
+        order = rng.permutation(hooks.examples())  # a DDP wrapper would take this rank's share
+        logs = []
+        bar = tqdm(range(steps), desc=f"epoch {epoch + 1}/{stage.epochs}", unit="step", disable=not run.progress)
+        for step in bar:
+            batch = Batch(epoch, order[step * stage.batch_size : (step + 1) * stage.batch_size], rng, generator)
+            loss, values = hooks.loss(network, batch)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            scheduler.step()
+            logs.append(values)
+            name, value = next(iter(values.items()))
+            bar.set_postfix_str(f"{name} {value:.3f}")
+        network.eval()
+        with torch.no_grad():
+            metrics = hooks.validate(network)
+        network.train()
+        record = {"epoch": epoch + 1, **{k: float(np.mean([v[k] for v in logs])) for k in logs[0]}, **metrics}
+        history.append(record)
+        run.say(f"epoch {epoch + 1}: {hooks.summary(record)}")
+        done[stage.name] = {
+            "network": network.state_dict(),
+            "optimizer": optimizer.state_dict(),
+            "scheduler": scheduler.state_dict(),
+            "torch_rng": torch.get_rng_state(),
+            "history": history,
+            "metrics": metrics,
+            "epoch": epoch + 1,
+        }
+        _save(run, done, result)
+    return Trained(network.eval(), history, metrics, first)

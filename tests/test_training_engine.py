@@ -1,0 +1,151 @@
+"""The training engine on a tiny model: resume, refusals, checkpoint format; one chamfer distance."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial import cKDTree
+
+from clutter_shape.errors import ClutterShapeError
+from clutter_shape.evaluation.chamfer import chamfer_distance as evaluation_chamfer
+from clutter_shape.geometry.chamfer import chamfer_distance, chamfer_torch
+from clutter_shape.training import CHECKPOINT_FORMAT, Batch, Epochs, Once, Run, checkpoint_path, fit
+
+
+@dataclass
+class TinyTrain:
+    epochs: int = 3
+    seed: int = 4
+    device: str = "cpu"
+    learning_rate: float = 0.05
+
+
+class TinyHooks:
+    """Linear regression with noise drawn from the epoch's streams; ``stop_at`` (epoch, step)
+    raises KeyboardInterrupt there, as a killed run."""
+
+    def __init__(self, stop_at: tuple[int, int] | None = None):
+        data = np.random.default_rng(0)
+        self.x = torch.from_numpy(data.normal(size=(40, 3)).astype(np.float32))
+        self.y = self.x @ torch.tensor([1.0, -2.0, 0.5]) + 0.3
+        self.stop_at, self.step = stop_at, 0
+        self.offset = 0.0
+
+    def examples(self) -> int:
+        return len(self.x)
+
+    def build(self) -> torch.nn.Module:
+        return torch.nn.Sequential(torch.nn.Linear(3, 8), torch.nn.Dropout(0.1), torch.nn.Linear(8, 1))
+
+    def loss(self, network: torch.nn.Module, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
+        if self.stop_at == (batch.epoch, self.step):
+            raise KeyboardInterrupt
+        self.step += 1
+        x = self.x[batch.indices] + torch.from_numpy(batch.rng.normal(0, 0.01, (len(batch.indices), 3))).float()
+        x = x + 0.01 * torch.randn(x.shape, generator=batch.generator)
+        loss = (network(x).squeeze(1) + self.offset - self.y[batch.indices]).square().mean()
+        return loss, {"mse": float(loss.detach())}
+
+    def validate(self, network: torch.nn.Module) -> dict[str, float]:
+        return {"val_mse": float((network(self.x).squeeze(1) - self.y).square().mean())}
+
+    def summary(self, record: dict) -> str:
+        return f"mse {record['mse']:.3f} | val {record['val_mse']:.3f}"
+
+
+def _fit(out: Path, hooks: TinyHooks, train: TinyTrain | None = None, calls: list | None = None):
+    train = train or TinyTrain()
+    run = Run(out.parent, out, train, [out.parent], [], progress=False, settings={"train": vars(train).copy()})
+
+    def prepare(result) -> dict:
+        (calls if calls is not None else []).append("prepare")
+        return {"offset": 0.25, "weights": torch.arange(3.0)}
+
+    def restore(state: dict) -> None:
+        hooks.offset = float(state["offset"])
+        assert torch.equal(state["weights"], torch.arange(3.0))
+
+    def keep_offset(result) -> dict:
+        hooks.offset = float(result.results["prepare"]["offset"])
+        return {}
+
+    stages = [
+        Once("prepare", prepare, restore),
+        Once("set offset", keep_offset),
+        Epochs("net", hooks, train.epochs, 8, train.learning_rate, 1e-4),
+    ]
+    return fit(run, stages)
+
+
+def test_resume_after_an_interrupted_epoch_gives_the_same_weights(tmp_path):
+    whole = _fit(tmp_path / "a.pt", TinyHooks())
+    assert [h["epoch"] for h in whole.trained["net"].history] == [1, 2, 3]
+    calls = []
+    with pytest.raises(KeyboardInterrupt):
+        _fit(tmp_path / "b.pt", TinyHooks(stop_at=(1, 7)), calls=calls)  # in the middle of epoch 2
+    saved = torch.load(checkpoint_path(tmp_path / "b.pt"), weights_only=True)  # tensors and plain values only
+    assert saved["format"] == CHECKPOINT_FORMAT and saved["stages"]["net"]["epoch"] == 1
+    resumed = _fit(tmp_path / "b.pt", TinyHooks(), calls=calls)
+    assert calls == ["prepare"]  # the kept one-shot stage is restored, not redone
+    assert resumed.trained["net"].resumed_after_epoch == 1
+    assert resumed.trained["net"].history == whole.trained["net"].history
+    for (name, a), (_, b) in zip(
+        whole.trained["net"].network.state_dict().items(),
+        resumed.trained["net"].network.state_dict().items(),
+        strict=True,
+    ):
+        assert torch.equal(a, b), name
+    record = resumed.record("net", note=1)
+    assert record["history"] == whole.trained["net"].history and record["note"] == 1
+    assert record["resumed_after_epoch"] == 1 and record["seconds"] > saved["seconds"] > 0
+    again = _fit(tmp_path / "b.pt", TinyHooks(stop_at=(0, 0)))  # all done: no step is taken
+    assert again.trained["net"].history == whole.trained["net"].history
+    assert again.trained["net"].metrics == {"val_mse": whole.trained["net"].history[-1]["val_mse"]}
+
+
+def test_a_checkpoint_of_other_settings_is_refused(tmp_path):
+    _fit(tmp_path / "a.pt", TinyHooks(), TinyTrain(epochs=1))
+    with pytest.raises(ClutterShapeError, match="other settings") as error:
+        _fit(tmp_path / "a.pt", TinyHooks(), TinyTrain(epochs=1, learning_rate=0.01))
+    assert len(str(error.value).splitlines()) == 1
+
+
+@pytest.mark.parametrize("damage", ["truncate", "garbage", "not a checkpoint", "wrong contents"])
+def test_a_damaged_checkpoint_is_refused(tmp_path, damage):
+    out = tmp_path / "a.pt"
+    _fit(out, TinyHooks(), TinyTrain(epochs=1))
+    path = checkpoint_path(out)
+    if damage == "truncate":
+        path.write_bytes(path.read_bytes()[:300])
+    elif damage == "garbage":
+        path.write_bytes(b"\x00not torch at all")
+    elif damage == "not a checkpoint":
+        torch.save({"network": {}}, path)
+    else:
+        state = torch.load(path, weights_only=True)
+        state["stages"]["net"]["network"] = {"bogus": torch.zeros(2)}
+        torch.save(state, path)
+    with pytest.raises(ClutterShapeError, match="delete it to start afresh") as error:
+        _fit(out, TinyHooks(), TinyTrain(epochs=1))
+    assert len(str(error.value).splitlines()) == 1
+
+
+def test_the_two_chamfer_paths_agree():
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(size=(300, 3)), rng.normal(size=(200, 3)) + 0.2
+    by_trees = chamfer_distance(a, b)
+    batched = chamfer_torch(torch.from_numpy(np.stack([a, a])), torch.from_numpy(np.stack([b, b])))
+    assert batched.shape == (2,) and batched.numpy() == pytest.approx([by_trees] * 2, rel=1e-9)
+    assert float(chamfer_torch(torch.from_numpy(a), torch.from_numpy(b))) == pytest.approx(by_trees, rel=1e-9)
+    assert evaluation_chamfer is chamfer_distance
+    # Differentiable; the strided estimate with prebuilt trees is exact when it keeps every point.
+    points = torch.from_numpy(a).requires_grad_()
+    chamfer_torch(points, torch.from_numpy(b)).backward()
+    assert points.grad is not None and torch.isfinite(points.grad).all()
+    assert chamfer_distance(a, b, cKDTree(a), cKDTree(b), samples=1000, workers=1) == pytest.approx(by_trees)
+    ab, ba = cKDTree(b).query(a[::6])[0], cKDTree(a).query(b[::4])[0]  # strides 300 // 50 and 200 // 50
+    assert chamfer_distance(a, b, samples=50) == pytest.approx(np.mean(ab**2) + np.mean(ba**2))
