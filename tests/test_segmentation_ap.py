@@ -9,6 +9,7 @@ from clutter_shape.evaluation.segmentation_ap import (
     SceneInstances,
     SegmentationAPConfig,
     average_precision,
+    category_blind,
     iou_matrix,
     segmentation_ap,
 )
@@ -114,3 +115,14 @@ def test_an_ignored_instance_never_takes_a_counted_match():
     s = scene(gt, {0: 0, 1: 0}, pred, [0], [0.9])
     result = segmentation_ap([s], NAMES, SegmentationAPConfig(thresholds=(0.3,)))
     assert result.AP25 == 1.0
+
+
+def test_category_blind_scores_the_masks_whatever_their_category():
+    """Perfect masks with the categories swapped: no AP by category, full AP category-blind."""
+    swapped = scene(GT, GT_CAT, GT, [1, 0], [0.9, 0.8])
+    assert segmentation_ap([swapped], NAMES).mAP == 0.0
+    blind = segmentation_ap([category_blind(swapped)], ("any",))
+    assert (blind.mAP, blind.AP50) == (1.0, 1.0)
+    # Category-blind matching stays one-to-one: a duplicate of instance 0 is a false positive.
+    duplicate = scene(GT, GT_CAT, np.where(GT == 0, 0, 1), [0, 1, 0], [0.9, 0.8, 0.95])
+    assert segmentation_ap([category_blind(duplicate)], ("any",)).AP50 < 1.0

@@ -39,7 +39,9 @@ def run(args: argparse.Namespace) -> int:
             raise ClutterShapeError(f"split folder not found: {split}")
     table: dict[str, dict[str, dict]] = {}
     chamfer: dict[str, dict[str, float]] = {}
+    chamfer_counts: dict[str, dict[str, tuple[int, int]]] = {}
     views: dict[str, dict[str, dict]] = {}
+    blind: dict[str, dict[str, dict]] = {}
     details: dict[str, dict[str, dict]] = {"segmentation": {}, "shape": {}, "view_masks": {}}
     for name, root in zip(names, args.pred, strict=True):
         if not root.is_dir():
@@ -50,6 +52,9 @@ def run(args: argparse.Namespace) -> int:
             if list(map(clutter_level, args.splits)).count(column) > 1:
                 column = split.name  # two splits of one clutter level keep their own columns
             table.setdefault(name, {})[column] = {"mAP": result.mAP, "AP25": result.AP25, "AP50": result.AP50}
+            if result.category_blind is not None:
+                b = result.category_blind
+                blind.setdefault(name, {})[column] = {"mAP": b.mAP, "AP25": b.AP25, "AP50": b.AP50}
             details["segmentation"].setdefault(name, {})[split.name] = {"column": column, **result.to_json()}
             if has_view_masks(split, root):
                 masks = evaluate_view_masks(split, root, progress=not args.quiet)
@@ -58,15 +63,22 @@ def run(args: argparse.Namespace) -> int:
             if has_estimates(root, split):
                 shape = evaluate_shape_split(split, root, progress=not args.quiet)
                 chamfer.setdefault(name, {})[column] = shape.mean
+                chamfer_counts.setdefault(name, {})[column] = (shape.true_positives, shape.ground_truth)
                 details["shape"].setdefault(name, {})[split.name] = {"column": column, **shape.to_json()}
     print("Table II: instance segmentation of the fused cloud (%)\n")
     print(segmentation_table(table))
+    if blind:
+        print("\nThe same, category-blind: every instance of one category (%)\n")
+        print(segmentation_table(blind))
     if views:
         print("\n2D instance masks of the views, COCO-style, for reference (%)\n")
         print(segmentation_table(views))
     if chamfer:
-        print("\nTable I: chamfer distance of the estimated shapes (mm^2, true positives at IoU >= 0.5)\n")
-        print(chamfer_table(chamfer))
+        print(
+            "\nTable I: chamfer distance of the estimated shapes "
+            "(mm^2, over the true positives at IoU >= 0.5; in brackets: true positives / ground truth)\n"
+        )
+        print(chamfer_table(chamfer, chamfer_counts))
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         with atomic_write(args.json) as handle:

@@ -141,14 +141,21 @@ class SegmentationAP:
     mAP: float = 0.0
     AP25: float = 0.0
     AP50: float = 0.0
+    category_blind: SegmentationAP | None = None
+    """The same scenes scored with every category taken as one: how well instances are
+    cut out, whatever category they are given (the gap to ``mAP`` is the category error)."""
 
     def to_json(self) -> dict:
-        return {
+        data = {
             "mAP": self.mAP,
             "AP25": self.AP25,
             "AP50": self.AP50,
             "per_category": {c: {f"{t:.2f}": v for t, v in aps.items()} for c, aps in self.per_category.items()},
         }
+        if self.category_blind is not None:
+            blind = self.category_blind
+            data["category_blind"] = {"mAP": blind.mAP, "AP25": blind.AP25, "AP50": blind.AP50}
+        return data
 
 
 def segmentation_ap(
@@ -171,6 +178,17 @@ def segmentation_ap(
         result.AP25 = float(np.mean([aps[0.25] for aps in values]))
         result.AP50 = float(np.mean([aps[0.5] for aps in values]))
     return result
+
+
+def category_blind(scene: SceneInstances) -> SceneInstances:
+    """``scene`` with every ground-truth and predicted instance in category 0."""
+    return SceneInstances(
+        gt_instance=scene.gt_instance,
+        gt_category={k: 0 for k in scene.gt_category},
+        pred_instance=scene.pred_instance,
+        pred_category=np.zeros(len(scene.pred_category), dtype=np.int64),
+        pred_score=scene.pred_score,
+    )
 
 
 def true_positives(scene: SceneInstances, threshold: float = 0.5, min_gt_points: int = 50) -> list[tuple[int, int]]:

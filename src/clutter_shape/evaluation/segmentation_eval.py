@@ -15,6 +15,7 @@ from clutter_shape.evaluation.segmentation_ap import (
     SceneInstances,
     SegmentationAP,
     SegmentationAPConfig,
+    category_blind,
     segmentation_ap,
 )
 from clutter_shape.geometry.pointcloud import FusionConfig
@@ -84,4 +85,5 @@ def evaluate_segmentation_split(
     result = segmentation_ap(scenes, CATEGORY_NAMES, config)
     if not result.per_category:
         raise ClutterShapeError(f"{split_dir}: no ground-truth instance is large enough to score")
+    result.category_blind = segmentation_ap([category_blind(s) for s in scenes], ("any",), config)
     return result

@@ -45,17 +45,24 @@ def _columns(results: dict[str, dict[str, dict]]) -> list[str]:
     return sorted({c for r in results.values() for c in r}, key=lambda c: (order.index(c) if c in order else 9, c))
 
 
-def chamfer_table(results: dict[str, dict[str, float]]) -> str:
-    """Table I: ``results[method][column]`` = chamfer distance (mm^2) -> Markdown."""
+def chamfer_table(
+    results: dict[str, dict[str, float]], counts: dict[str, dict[str, tuple[int, int]]] | None = None
+) -> str:
+    """Table I: ``results[method][column]`` = chamfer distance (mm^2) -> Markdown. With
+    ``counts[method][column]`` = (true positives, ground-truth instances), each cell says
+    how many instances its mean is over."""
     if not results:
         raise ClutterShapeError("nothing to tabulate")
     columns = _columns(results)  # type: ignore[arg-type]
     head = "| Deformation | " + " | ".join(columns) + " |"
     rule = "|---|" + "---|" * len(columns)
-    rows = [
-        f"| {method} | "
-        + " | ".join("-" if not np.isfinite(by_column.get(c, np.nan)) else f"{by_column[c]:.2f}" for c in columns)
-        + " |"
-        for method, by_column in results.items()
-    ]
+
+    def cell(method: str, column: str) -> str:
+        value = results[method].get(column, np.nan)
+        if not np.isfinite(value):
+            return "-"
+        count = (counts or {}).get(method, {}).get(column)
+        return f"{value:.2f}" if count is None else f"{value:.2f} ({count[0]}/{count[1]})"
+
+    rows = [f"| {method} | " + " | ".join(cell(method, c) for c in columns) + " |" for method in results]
     return "\n".join([head, rule, *rows])
