@@ -132,3 +132,16 @@ def test_procedural_scene_depth_lies_on_the_generated_surfaces(tmp_path):
     manifest = json.loads((root / "dataset.json").read_text())
     assert manifest["library"]["procedural"]["config"]["train_per_category"] == 2
     assert "mug" in manifest["library"]["procedural"]["ranges"]
+
+
+def test_templates_average_with_the_draw_shares():
+    """A mixed library's template is the mean of what training draws: each source half."""
+    from clutter_shape.shape.templates import _draw_shares
+
+    library = load_library("ycb+procedural")
+    mugs = [m for m in library.models if m.category == "mug" and m.split in ("train", "both")]
+    shares = _draw_shares(mugs)
+    assert sum(shares) == pytest.approx(1.0)
+    assert shares[0] == pytest.approx(0.5)  # the one YCB mug
+    assert shares[1:] == pytest.approx([0.5 / 40] * 40)
+    assert _draw_shares(load_library("ycb").models[:4]) == pytest.approx([0.25] * 4)
