@@ -39,6 +39,29 @@ def ten_object_scene(ten_object_dataset: Path) -> Path:
     return ten_object_dataset / "test" / "000000"
 
 
+def depth_to_mesh_mm(scene, library, per_view: int = 400) -> np.ndarray:
+    """Exact distances (mm) from each instance's depth points (at most ``per_view`` a view)
+    to its mesh rebuilt from ``library``, in the instance's canonical frame."""
+    import trimesh
+
+    from clutter_shape.geometry.transforms import invert_transform, transform_points
+    from clutter_shape.objects.instance import instance_geometry
+
+    rng = np.random.default_rng(0)
+    distances = []
+    for obj in scene.objects:
+        geometry = instance_geometry(library, library.model_by_name(obj.source_model), obj.deformation)
+        for view in scene.views:
+            points, pixels = view.camera.backproject(view.depth)
+            points = points[view.labels.reshape(-1)[pixels] == obj.inst_id]
+            if len(points) > per_view:
+                points = points[rng.choice(len(points), per_view, replace=False)]
+            if len(points):
+                local = transform_points(invert_transform(obj.T_world_obj), points)
+                distances.append(trimesh.proximity.closest_point(geometry.mesh, local)[1])
+    return np.concatenate(distances) * 1000
+
+
 def point_to_surface(points: np.ndarray, surface_samples: np.ndarray, k: int = 8) -> np.ndarray:
     """Distance of each point to a surface given by dense samples: to the plane fitted to
     its k nearest samples. Unlike the plain nearest-sample distance it does not grow

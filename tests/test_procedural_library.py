@@ -6,15 +6,12 @@ import json
 
 import numpy as np
 import pytest
-import trimesh
-from conftest import IDEAL
+from conftest import IDEAL, depth_to_mesh_mm
 
 from clutter_shape.dataset.reader import load_scene
 from clutter_shape.errors import ClutterShapeError
-from clutter_shape.geometry.transforms import invert_transform, transform_points
 from clutter_shape.objects.categories import CATEGORY_NAMES
 from clutter_shape.objects.deformation import DeformationConfig
-from clutter_shape.objects.instance import instance_geometry
 from clutter_shape.objects.library import load_library
 from clutter_shape.objects.procedural import load_ranges
 from clutter_shape.objects.procedural_library import ProceduralLibraryConfig, generated_mesh, procedural_specs
@@ -112,20 +109,7 @@ def test_procedural_scene_depth_lies_on_the_generated_surfaces(tmp_path):
     )
     scene = load_scene(root / "train" / "000000")
     assert scene.objects and all(o.source_model.startswith("procedural_") for o in scene.objects)
-    library = load_library(path)
-    rng = np.random.default_rng(0)
-    distances = []
-    for obj in scene.objects:
-        geometry = instance_geometry(library, library.model_by_name(obj.source_model), obj.deformation)
-        for view in scene.views:
-            points, pixels = view.camera.backproject(view.depth)
-            mine = points[view.labels.reshape(-1)[pixels] == obj.inst_id]
-            if len(mine) > 300:
-                mine = mine[rng.choice(len(mine), 300, replace=False)]
-            if len(mine):
-                local = transform_points(invert_transform(obj.T_world_obj), mine)
-                distances.append(trimesh.proximity.closest_point(geometry.mesh, local)[1])
-    d_mm = np.concatenate(distances) * 1000
+    d_mm = depth_to_mesh_mm(scene, load_library(path), per_view=300)
     assert len(d_mm) > 1000
     assert np.median(d_mm) <= 0.1
     assert np.percentile(d_mm, 95) <= 1.0

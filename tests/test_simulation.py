@@ -7,13 +7,13 @@ import json
 import numpy as np
 import pytest
 import trimesh
-from conftest import point_to_surface
+from conftest import depth_to_mesh_mm, point_to_surface
 
 from clutter_shape.dataset import layout
 from clutter_shape.dataset.files import load_image
 from clutter_shape.dataset.reader import load_scene
 from clutter_shape.geometry.projection import project_to_view
-from clutter_shape.geometry.transforms import invert_transform, transform_points
+from clutter_shape.geometry.transforms import transform_points
 from clutter_shape.objects.deformation import Deformation
 from clutter_shape.objects.instance import instance_geometry
 from clutter_shape.objects.library import load_library
@@ -64,19 +64,7 @@ def test_depth_lies_on_the_exact_mesh(scene):
     """Exact point-to-mesh distances on the instances rebuilt from the library: far
     tighter than the issue's bound, so that a half-pixel slip in the projection
     convention (which alone moves the median to about 0.35 mm) fails here."""
-    library = load_library()
-    rng = np.random.default_rng(0)
-    distances = []
-    for obj in scene.objects:
-        geometry = instance_geometry(library, library.model_by_name(obj.source_model), obj.deformation)
-        for view in scene.views:
-            points = _instance_points(view, obj)
-            if len(points) > 400:
-                points = points[rng.choice(len(points), 400, replace=False)]
-            if len(points):
-                local = transform_points(invert_transform(obj.T_world_obj), points)
-                distances.append(trimesh.proximity.closest_point(geometry.mesh, local)[1])
-    d_mm = np.concatenate(distances) * 1000
+    d_mm = depth_to_mesh_mm(scene, load_library())
     assert np.median(d_mm) <= 0.1
     assert np.percentile(d_mm, 95) <= 1.0
 
