@@ -18,6 +18,7 @@ import io
 import json
 import zipfile
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import numpy as np
 from PIL import Image
@@ -25,6 +26,7 @@ from PIL import Image
 from clutter_shape.atomic_io import atomic_write
 from clutter_shape.cache import cache_dir
 from clutter_shape.objects.categories import CATEGORY_NAMES
+from clutter_shape.objects.procedural import ProceduralMesh, generate, load_ranges, sample_parameters
 
 PROCEDURAL_PREFIX = "procedural:"
 GENERATOR_VERSION = "1"
@@ -73,8 +75,6 @@ def procedural_specs(config: ProceduralLibraryConfig) -> list[tuple[str, str, Pr
     """(name, split, spec) of every instance, in library order: per category, the training
     instances, then the held-out ones. Instance i of a category depends only on the seed,
     the category and i, so growing the counts keeps the earlier instances."""
-    from clutter_shape.objects.procedural import sample_parameters
-
     out = []
     for category in config.categories:
         index = CATEGORY_NAMES.index(category)
@@ -91,18 +91,7 @@ def procedural_specs(config: ProceduralLibraryConfig) -> list[tuple[str, str, Pr
     return out
 
 
-@dataclass(frozen=True, eq=False)
-class GeneratedMesh:
-    """A generated instance as the library uses it (canonical frame, metres)."""
-
-    vertices: np.ndarray
-    faces: np.ndarray
-    uv: np.ndarray
-    texture: Image.Image
-    pieces: list[np.ndarray] | None
-
-
-def _save(path, mesh: GeneratedMesh) -> None:
+def _save(path: Path, mesh: ProceduralMesh) -> None:
     png = io.BytesIO()
     mesh.texture.save(png, format="PNG")
     arrays = {
@@ -117,12 +106,12 @@ def _save(path, mesh: GeneratedMesh) -> None:
         np.savez(handle, **arrays)
 
 
-def _load(path) -> GeneratedMesh | None:
+def _load(path: Path) -> ProceduralMesh | None:
     try:
         with np.load(path, allow_pickle=False) as data:
             pieces = [data[k] for k in sorted(k for k in data.files if k.startswith("piece_"))]
             texture = Image.open(io.BytesIO(data["texture_png"].tobytes())).convert("RGB")
-            return GeneratedMesh(
+            return ProceduralMesh(
                 vertices=data["vertices"].astype(np.float64),
                 faces=data["faces"].astype(np.int64),
                 uv=data["uv"].astype(np.float64),
@@ -133,29 +122,18 @@ def _load(path) -> GeneratedMesh | None:
         return None  # a damaged cache entry is made again
 
 
-def generated_mesh(spec: ProceduralSpec) -> GeneratedMesh:
+def generated_mesh(spec: ProceduralSpec) -> ProceduralMesh:
     """The instance's mesh, from the disk cache or generated (and then cached)."""
     path = cache_dir("procedural") / f"{spec.key()}.npz"
     if path.is_file():
         cached = _load(path)
         if cached is not None:
             return cached
-    from clutter_shape.objects.procedural import generate
-
-    made = generate(spec.category, spec.params, spec.seed)
-    mesh = GeneratedMesh(
-        vertices=np.asarray(made.vertices, dtype=np.float64),
-        faces=np.asarray(made.faces, dtype=np.int64),
-        uv=np.asarray(made.uv, dtype=np.float64),
-        texture=made.texture.convert("RGB"),
-        pieces=None if made.pieces is None else [np.asarray(p, dtype=np.float64) for p in made.pieces],
-    )
+    mesh = generate(spec.category, spec.params, spec.seed)
     _save(path, mesh)
     return mesh
 
 
 def ranges_json() -> dict:
     """The parameter-range table, as dataset.json records it."""
-    from clutter_shape.objects.procedural import load_ranges
-
     return {category: ranges.to_json() for category, ranges in load_ranges().items()}
