@@ -140,3 +140,14 @@ def test_too_many_workers(capsys, tmp_path):
     args = ["simulate", tmp_path / "d", "--split", "s", "--scenes", "1", "--objects", "5", "--seed", "0"]
     code, _, err = run_cli(capsys, *args, "--workers", str((os.cpu_count() or 1) + 1))
     assert_one_line_error(code, err, "CPUs")
+
+
+def test_train_rejects_a_missing_or_misplaced_tuning_set(capsys, tiny_dataset, tmp_path):
+    base = ["train", "segmentation", tiny_dataset, "--out", tmp_path / "m.pt", "--quiet"]
+    assert_one_line_error(*run_cli(capsys, *base, "--tune-also", tmp_path / "none")[::2], "dataset folder not found")
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert_one_line_error(*run_cli(capsys, *base, "--tune-also", empty)[::2], "val")
+    shape = ["train", "shape", tiny_dataset, "--out", tmp_path / "s.pt", "--tune-also", tiny_dataset]
+    assert_one_line_error(*run_cli(capsys, *shape)[::2], "segmentation only")
+    assert not (tmp_path / "m.pt").exists() and not (tmp_path / "s.pt").exists()

@@ -16,7 +16,13 @@ from clutter_shape.dataset.predictions import Segmentation, load_segmentation, s
 from clutter_shape.dataset.reader import load_scene
 from clutter_shape.geometry.pointcloud import fuse_scene
 from clutter_shape.objects.categories import CATEGORY_NAMES, category_id
-from clutter_shape.segmentation.config import PointNetConfig, PointSegConfig, RefineConfig, TrainConfig
+from clutter_shape.segmentation.config import (
+    GroupingTuningConfig,
+    PointNetConfig,
+    PointSegConfig,
+    RefineConfig,
+    TrainConfig,
+)
 from clutter_shape.segmentation.model_io import load_model, save_model
 from clutter_shape.segmentation.pointnet import PointSegNet
 from clutter_shape.segmentation.train import train_point_segmentation
@@ -126,22 +132,44 @@ def test_evaluate_needs_every_prediction(capsys, ten_object_dataset, tmp_path):
 
 def test_training_runs_validates_and_resumes(tiny_dataset, tmp_path):
     config = TrainConfig(epochs=2, scenes_per_step=1, max_train_scenes=2, val_scenes=1)
-    first = train_point_segmentation(tiny_dataset, tmp_path / "a.pt", config, SMALL, progress=False)
+    grid = GroupingTuningConfig(link_radii=(0.005, 0.007), shift_tolerances=(0.01, 0.02), min_points=(30,))
+    first = train_point_segmentation(tiny_dataset, tmp_path / "a.pt", config, SMALL, progress=False, tuning=grid)
     assert [h["epoch"] for h in first["history"]] == [1, 2]
     assert all(0.0 <= h["mAP"] <= 1.0 for h in first["history"])
     assert first["history"][1]["total"] < first["history"][0]["total"] + 1.0
     assert (tmp_path / "a.pt.checkpoint").is_file()
     model = load_model(tmp_path / "a.pt")
     network = model.network
-    assert model.config == SMALL and model.training["train_scenes"] == 2 and model.refiner is not None
+    assert model.config.network == SMALL.network and model.config.refine == SMALL.refine
+    assert model.training["train_scenes"] == 2 and model.refiner is not None
+    # The grouping is the best of the grid on the validation scene, and ships in the model.
+    tried = model.training["grouping_tuning"]
+    assert len(tried) == 4
+    best = max(tried.values(), key=lambda r: (r["mAP"], r["AP50"]))
+    chosen = model.config.grouping
+    assert (chosen.link_radius, chosen.shift_tolerance, chosen.min_points) == (
+        best["link_radius"],
+        best["shift_tolerance"],
+        best["min_points"],
+    )
+    assert model.training["final_val"]["mAP"] == best["mAP"]
     # The same seed reproduces the weights; a rerun resumes from the last checkpoint.
-    second = train_point_segmentation(tiny_dataset, tmp_path / "b.pt", config, SMALL, progress=False)
+    second = train_point_segmentation(tiny_dataset, tmp_path / "b.pt", config, SMALL, progress=False, tuning=grid)
     again = load_model(tmp_path / "b.pt").network
     for (name, a), (_, b) in zip(network.state_dict().items(), again.state_dict().items(), strict=True):
         assert torch.allclose(a.float(), b.float(), atol=1e-5), name
     assert second["history"] == first["history"]
-    resumed = train_point_segmentation(tiny_dataset, tmp_path / "a.pt", config, SMALL, progress=False)
+    resumed = train_point_segmentation(tiny_dataset, tmp_path / "a.pt", config, SMALL, progress=False, tuning=grid)
     assert resumed["history"] == first["history"]  # nothing left to train
+    # Tuning on a second validation set (here the same scenes) re-tunes a finished run.
+    twice = train_point_segmentation(
+        tiny_dataset, tmp_path / "a.pt", config, SMALL, progress=False, tuning=grid, tune_also=[tiny_dataset]
+    )
+    assert twice["history"] == first["history"]
+    assert all(
+        len(r["mAP_per_set"]) == 2 and r["mAP_per_set"][0] == r["mAP_per_set"][1]
+        for r in twice["grouping_tuning"].values()
+    )
 
 
 def test_the_shipped_model_loads_and_segments(ten_object_scene):

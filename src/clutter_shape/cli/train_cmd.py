@@ -41,6 +41,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--seed", type=int, help=defaults("seed"))
     parser.add_argument("--device", default="cpu", help="cpu (default), cuda, cuda:1, ...")
     parser.add_argument("--templates", type=Path, help="shape: template folder (default: the shipped templates)")
+    parser.add_argument(
+        "--tune-also",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="DATASET",
+        help="segmentation: tune the grouping (point) or merging (rgb) on the mean over DATASET/val and the "
+        "training dataset's val (repeatable), e.g. the same scenes simulated with --sensor ideal",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.set_defaults(run=run)
 
@@ -65,19 +74,26 @@ def run(args: argparse.Namespace) -> int:
         raise ClutterShapeError(f"--seed must be 0 or more, got {args.seed}")
     if not args.dataset.is_dir():
         raise ClutterShapeError(f"dataset folder not found: {args.dataset}")
+    for other in args.tune_also:
+        if not other.is_dir():
+            raise ClutterShapeError(f"--tune-also: dataset folder not found: {other}")
     if args.task == "shape":
+        if args.tune_also:
+            raise ClutterShapeError("--tune-also applies to segmentation only (shape has nothing to tune)")
         return _train_shape(args)
     if args.method == "rgb":
         return _train_rgb(args)
     from clutter_shape.segmentation.train import train_point_segmentation
 
     training = train_point_segmentation(
-        args.dataset, args.out, _with_options(TrainConfig(), args), progress=not args.quiet
+        args.dataset, args.out, _with_options(TrainConfig(), args), progress=not args.quiet, tune_also=args.tune_also
     )
-    final = training["final_val"]
+    final, grouping = training["final_val"], training["grouping"]
     print(
         f"{args.out}: {training['train_scenes']} scenes, {len(training['history'])} epochs in "
-        f"{training['seconds'] / 60:.1f} min; val mAP {100 * final['mAP']:.1f}, AP50 {100 * final['AP50']:.1f}"
+        f"{training['seconds'] / 60:.1f} min; val mAP {100 * final['mAP']:.1f}, AP50 {100 * final['AP50']:.1f} "
+        f"with grouping link {1000 * grouping['link_radius']:g} mm, shift {1000 * grouping['shift_tolerance']:g} mm, "
+        f"min {grouping['min_points']} points"
     )
     return 0
 
@@ -102,7 +118,11 @@ def _train_rgb(args: argparse.Namespace) -> int:
     from clutter_shape.segmentation.rgb.train import train_rgb_segmentation
 
     training = train_rgb_segmentation(
-        args.dataset, args.out, _with_options(ImageTrainConfig(), args), progress=not args.quiet
+        args.dataset,
+        args.out,
+        _with_options(ImageTrainConfig(), args),
+        progress=not args.quiet,
+        tune_also=args.tune_also,
     )
     final = training["final_val"]
     after = training["resumed_after_epoch"]

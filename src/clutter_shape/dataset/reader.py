@@ -269,3 +269,15 @@ def train_val_scenes(dataset: Path, max_train: int, max_val: int) -> tuple[list[
     if not train_dirs or not val_dirs:
         raise ClutterShapeError(f"{dataset}: the train and val splits need at least one scene each")
     return train_dirs, val_dirs
+
+
+def val_scenes(dataset: Path, max_val: int) -> list[Path]:
+    """The first scenes of ``dataset/val`` (a dataset that only validates needs no train split)."""
+    if not (dataset / "val").is_dir():
+        raise ClutterShapeError(
+            f"{dataset / 'val'} not found: simulate it first (clutter-shape simulate {dataset} --split val ...)"
+        )
+    dirs = scene_dirs(dataset / "val")[:max_val]
+    if not dirs:
+        raise ClutterShapeError(f"{dataset / 'val'}: no scenes")
+    return dirs

@@ -58,7 +58,10 @@ class GroupingConfig:
 class TrainConfig:
     """Training of the point network (``clutter-shape train segmentation --method point``)."""
 
-    epochs: int = 18
+    epochs: int = 12
+    """A `kinect` cloud holds about 1.7 times the points of an exact one (noise thickens
+    surfaces), so an epoch of 300 scenes takes about 3.5 min on 2 CPU cores; 12 of them
+    (18 with exact depth) are what the shipped model trained."""
     scenes_per_step: int = 2
     learning_rate: float = 2e-3
     weight_decay: float = 1e-4
@@ -69,6 +72,19 @@ class TrainConfig:
     val_scenes: int = 10
     """Scenes of the validation split scored (mAP) after each epoch."""
     device: str = "cpu"
+
+
+@dataclass(frozen=True)
+class GroupingTuningConfig:
+    """The grid of grouping settings ``train segmentation --method point`` scores on the
+    validation scenes after the backbone; the best mAP (then AP50) ships in the model.
+    Not part of the training settings: a changed grid re-tunes a finished run on resume."""
+
+    link_radii: tuple[float, ...] = (0.004, 0.005, 0.006, 0.007)
+    """Metres; the first level's voxel is 4 mm."""
+    shift_tolerances: tuple[float, ...] = (0.0075, 0.01, 0.015, 0.02)
+    """Metres."""
+    min_points: tuple[int, ...] = (30, 60, 100)
 
 
 @dataclass(frozen=True)

@@ -1,9 +1,19 @@
 """Training the point network: semantic cross-entropy plus offset regression (SoftGroup's
-point-wise losses), validation mAP after every epoch. Two stages of the training engine
-(checkpoints and resume): the proposal refiner once, then the backbone in epochs."""
+point-wise losses), validation mAP after every epoch. Three stages of the training engine
+(checkpoints and resume): the proposal refiner once, the backbone in epochs, then the
+grouping's link radius, shift tolerance and minimum size tuned on the validation scenes.
+
+The grouping settings are tuned, not fixed, because they follow the sensor: with exact
+depth an object's surface is one voxel thick and offsets are clean, so loose links work;
+with Kinect-like noise surfaces thicken, flying pixels bridge neighbours and the predicted
+centres scatter, and only tight links keep touching objects apart (on kinect validation
+scenes the hand-set 7 mm / 2 cm gave 27.9 mAP, 5 mm / 1 cm 50.0)."""
 
 from __future__ import annotations
 
+import itertools
+from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -12,14 +22,15 @@ from torch.nn import functional as F
 
 from clutter_shape.evaluation.segmentation_ap import SceneInstances, segmentation_ap
 from clutter_shape.objects.categories import CATEGORY_NAMES
-from clutter_shape.segmentation.config import PointSegConfig, TrainConfig
+from clutter_shape.segmentation.config import GroupingTuningConfig, PointSegConfig, TrainConfig
 from clutter_shape.segmentation.hierarchy import Hierarchy, build_hierarchy, concatenate
 from clutter_shape.segmentation.model_io import save_model
 from clutter_shape.segmentation.pointnet import PointSegNet, estimate_normals, hierarchy_tensors, input_features
-from clutter_shape.segmentation.predict import instances_from_outputs
+from clutter_shape.segmentation.predict import PointOutputs, instances_from_outputs
 from clutter_shape.segmentation.refine import ProposalExamples, ProposalNet, train_refiner
 from clutter_shape.segmentation.samples import CloudSample, load_samples
 from clutter_shape.training import Batch, Epochs, Fit, Once, Run, fit
+from clutter_shape.training.tuning import tuning_row
 
 
 def _rotation_z(angle: float, flip: bool) -> np.ndarray:
@@ -85,26 +96,73 @@ def validation_ap(
     network: PointSegNet, refiner: ProposalNet | None, config: PointSegConfig, items: list[_Prepared], device: str
 ) -> dict:
     """mAP / AP25 / AP50 (0..1) of the full method on prepared validation scenes."""
-    scenes = []
-    with torch.no_grad():
-        for item in items:
-            features, hierarchy, _, _ = _batch([item], None)
-            out = network(torch.from_numpy(features).to(device), hierarchy_tensors(hierarchy, device))
-            found = instances_from_outputs(
-                item.sample.points,
-                out["offset"].cpu().numpy(),
-                torch.softmax(out["semantic"], 1).cpu().numpy(),
-                config,
-                refiner,
-                device,
-            )
-            scenes.append(
-                SceneInstances(
-                    item.sample.instance, item.sample.instance_category, found.instance, found.category, found.score
-                )
-            )
-    result = segmentation_ap(scenes, CATEGORY_NAMES)
+    result = _grouped_ap(items, validation_outputs(network, items, device), config, refiner, device)
     return {"mAP": result.mAP, "AP25": result.AP25, "AP50": result.AP50}
+
+
+@torch.no_grad()
+def validation_outputs(network: PointSegNet, items: list[_Prepared], device: str) -> list[PointOutputs]:
+    """The network's per-point outputs on prepared scenes (no augmentation)."""
+    outputs = []
+    for item in items:
+        features, hierarchy, _, _ = _batch([item], None)
+        out = network(torch.from_numpy(features).to(device), hierarchy_tensors(hierarchy, device))
+        outputs.append(
+            PointOutputs(
+                torch.softmax(out["semantic"], 1).cpu().numpy(),
+                out["offset"].cpu().numpy(),
+                out["embedding"].cpu().numpy(),
+            )
+        )
+    return outputs
+
+
+def _grouped_ap(
+    items: list[_Prepared],
+    outputs: list[PointOutputs],
+    config: PointSegConfig,
+    refiner: ProposalNet | None,
+    device: str,
+):
+    scenes = []
+    for item, out in zip(items, outputs, strict=True):
+        found = instances_from_outputs(item.sample.points, out.offsets, out.probabilities, config, refiner, device)
+        scenes.append(
+            SceneInstances(
+                item.sample.instance, item.sample.instance_category, found.instance, found.category, found.score
+            )
+        )
+    return segmentation_ap(scenes, CATEGORY_NAMES)
+
+
+def _tuning_key(link: float, shift: float, min_points: int) -> str:
+    return f"link {1000 * link:g} mm, shift {1000 * shift:g} mm, min {min_points} points"
+
+
+def tune_grouping(
+    network: PointSegNet,
+    refiner: ProposalNet | None,
+    config: PointSegConfig,
+    grid: GroupingTuningConfig,
+    sets: list[list[_Prepared]],
+    device: str,
+    say,
+) -> tuple[dict, dict]:
+    """The link radius, shift tolerance and minimum proposal size of ``grid`` with the best
+    mean mAP (then AP50) over the validation ``sets`` (the network runs once per scene).
+    Returns (the chosen grouping settings, mAP and AP50 of every combination, with the
+    mAP of each set)."""
+    outputs = [validation_outputs(network, items, device) for items in sets]
+    results, scores = {}, {}
+    for link, shift, min_points in itertools.product(grid.link_radii, grid.shift_tolerances, grid.min_points):
+        grouping = replace(config.grouping, link_radius=link, shift_tolerance=shift, min_points=min_points)
+        tried = replace(config, grouping=grouping)
+        per_set = [_grouped_ap(items, out, tried, refiner, device) for items, out in zip(sets, outputs, strict=True)]
+        key = _tuning_key(link, shift, min_points)
+        settings = {"link_radius": link, "shift_tolerance": shift, "min_points": min_points}
+        results[key], scores[(link, shift, min_points)] = tuning_row(key, settings, per_set, say)
+    link, shift, min_points = max(scores, key=lambda chosen: scores[chosen])
+    return {"link_radius": link, "shift_tolerance": shift, "min_points": min_points}, results
 
 
 def train_point_segmentation(
@@ -113,26 +171,43 @@ def train_point_segmentation(
     train: TrainConfig | None = None,
     config: PointSegConfig | None = None,
     progress: bool = True,
+    tuning: GroupingTuningConfig | None = None,
+    tune_also: list[Path] | tuple[Path, ...] = (),
 ) -> dict:
     """Train the refiner, then the backbone on ``dataset/train`` (mAP on ``dataset/val``
-    after every epoch), and write the model to ``out``; checkpoints and resume as the
-    training engine does them (docs/training.md)."""
-    train, config = train or TrainConfig(), config or PointSegConfig()
-    run = Run.open(dataset, out, train, progress)
+    after every epoch), tune the grouping on the validation scenes, and write the model to
+    ``out``; checkpoints and resume as the training engine does them (docs/training.md).
+    The grouping is tuned on the mean over ``dataset/val`` and the val split of every
+    ``tune_also`` dataset."""
+    train, config, tuning = train or TrainConfig(), config or PointSegConfig(), tuning or GroupingTuningConfig()
+    run = Run.open(dataset, out, train, progress, tune_also)
     run.settings["config"] = config.to_json()
     run.same_run = _same_run
-    run.say(f"fusing {len(run.train_dirs)} training and {len(run.val_dirs)} validation scenes ...")
-    train_items, val_items = ([_Prepared(s, config) for s in load_samples(d)] for d in (run.train_dirs, run.val_dirs))
-    hooks = _PointHooks(train, config, train_items, val_items)
+    run.say(f"fusing {sum(len(d) for d in run.tune_dirs)} validation scenes ...")
+    tune_sets = [[_Prepared(s, config) for s in load_samples(dirs)] for dirs in run.tune_dirs]
+
+    def load_training() -> list[_Prepared]:
+        run.say(f"fusing {len(run.train_dirs)} training scenes ...")
+        return [_Prepared(s, config) for s in load_samples(run.train_dirs)]
+
+    hooks = _PointHooks(train, config, tuning, load_training, len(run.train_dirs), tune_sets)
     result = fit(
         run,
         [
             Once("refiner", hooks.train_refiner, hooks.restore_refiner),
             Epochs("backbone", hooks, train.epochs, train.scenes_per_step, train.learning_rate, train.weight_decay),
+            Once("grouping tuning", hooks.tune),
         ],
     )
-    trained = result.trained["backbone"]
-    training = result.record("backbone", final_val=trained.metrics)
+    trained, tuned = result.trained["backbone"], result.results["grouping tuning"]
+    best, grid = tuned["best"], tuned["tuning"]
+    config = replace(config, grouping=replace(config.grouping, **best))
+    chosen = grid[_tuning_key(best["link_radius"], best["shift_tolerance"], best["min_points"])]
+    # The last epoch's validation used the untuned grouping on dataset/val alone; the tuned
+    # figures are means over the tuning sets.
+    untuned = {f"untuned_{k}": v for k, v in trained.metrics.items()}
+    final = {"mAP": chosen["mAP"], "AP50": chosen["AP50"], "mAP_per_set": chosen["mAP_per_set"], **untuned}
+    training = result.record("backbone", final_val=final, grouping_tuning=grid, grouping=best)
     save_model(out, trained.network, config, training, hooks.refiner)
     return training
 
@@ -142,8 +217,26 @@ class _PointHooks:
     instances only, so it trains before (and independently of) the backbone, and every epoch
     is validated with it."""
 
-    def __init__(self, train: TrainConfig, config: PointSegConfig, items: list[_Prepared], val_items: list[_Prepared]):
-        self.train, self.config, self.items, self.val_items = train, config, items, val_items
+    def __init__(
+        self,
+        train: TrainConfig,
+        config: PointSegConfig,
+        tuning: GroupingTuningConfig,
+        load_training: Callable[[], list[_Prepared]],
+        training_scenes: int,
+        tune_sets: list[list[_Prepared]],
+    ):
+        self.train, self.config, self.tuning = train, config, tuning
+        self._load_training, self._items, self.training_scenes = load_training, None, training_scenes
+        self.tune_sets, self.val_items = tune_sets, tune_sets[0]
+
+    @property
+    def items(self) -> list[_Prepared]:
+        """The training scenes, fused when a stage first needs them: a resumed run whose
+        refiner and backbone are done only re-tunes, and skips fusing them."""
+        if self._items is None:
+            self._items = self._load_training()
+        return self._items
         self.refiner: ProposalNet | None = None
 
     def train_refiner(self, result: Fit) -> dict:
@@ -160,7 +253,7 @@ class _PointHooks:
         self.refiner.eval()
 
     def examples(self) -> int:
-        return len(self.items)
+        return self.training_scenes
 
     def build(self) -> PointSegNet:
         return PointSegNet(self.config.network, len(CATEGORY_NAMES))
@@ -179,6 +272,14 @@ class _PointHooks:
 
     def validate(self, network: PointSegNet) -> dict[str, float]:
         return validation_ap(network, self.refiner, self.config, self.val_items, self.train.device)
+
+    def tune(self, result: Fit) -> dict:
+        run, trained = result.run, result.trained["backbone"]
+        run.say("tuning the grouping's link radius, shift tolerance and minimum size on the validation scenes ...")
+        best, tuning = tune_grouping(
+            trained.network, self.refiner, self.config, self.tuning, self.tune_sets, self.train.device, run.say
+        )
+        return {"best": best, "tuning": tuning}
 
     def summary(self, record: dict) -> str:
         return (

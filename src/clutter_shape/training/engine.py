@@ -31,7 +31,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from clutter_shape.dataset.reader import train_val_scenes
+from clutter_shape.dataset.reader import train_val_scenes, val_scenes
 from clutter_shape.torch_io import check_device
 from clutter_shape.training.checkpoint import checkpoint_path, read_checkpoint, refuse_resume, write_checkpoint
 
@@ -75,14 +75,19 @@ class Run:
     same_run: Callable[[dict, dict], bool] = operator.eq
     """Whether a checkpoint's settings continue this run's."""
     started: float = field(default_factory=time.perf_counter)
+    tune_dirs: list[list[Path]] = field(default_factory=list)
+    """The validation sets that tuning stages score: ``val_dirs`` first, then the val split of
+    every ``tune_also`` dataset (the same scenes under another sensor, say), so that tuned
+    settings hold across them. Epoch validation uses ``val_dirs`` alone."""
 
     @classmethod
-    def open(cls, dataset: Path, out: Path, train: Any, progress: bool = True) -> Run:
+    def open(cls, dataset: Path, out: Path, train: Any, progress: bool = True, tune_also: Sequence[Path] = ()) -> Run:
         """Check the device and pick the split (``train.max_train_scenes``, ``train.val_scenes``)."""
         check_device(train.device)
         train_dirs, val_dirs = train_val_scenes(dataset, train.max_train_scenes, train.val_scenes)
+        tune_dirs = [val_dirs] + [val_scenes(Path(other), train.val_scenes) for other in tune_also]
         settings = {"train": asdict(train), "scenes": [d.name for d in train_dirs]}
-        return cls(Path(dataset), Path(out), train, train_dirs, val_dirs, progress, settings)
+        return cls(Path(dataset), Path(out), train, train_dirs, val_dirs, progress, settings, tune_dirs=tune_dirs)
 
     @property
     def device(self) -> str:

@@ -26,6 +26,7 @@ from clutter_shape.segmentation.rgb.predict import RGBSegmenter
 from clutter_shape.segmentation.rgb.targets import build_targets, losses
 from clutter_shape.segmentation.samples import load_sample
 from clutter_shape.training import Batch, Epochs, Fit, Once, Run, fit
+from clutter_shape.training.tuning import tuning_row
 
 THRESHOLDS = (1e-4, 2e-4, 4e-4, 8e-4, 1.6e-3, 3.2e-3, 6.4e-3, 1.28e-2, 2.56e-2)
 """Candidate merging thresholds h (chamfer distance, m^2) tried on the validation scenes."""
@@ -81,47 +82,51 @@ def mask_ap(
     return {"mask_mAP": result.mAP, "mask_AP50": result.AP50}
 
 
-def tune_merging(segmenter: RGBSegmenter, val_dirs: list[Path], say) -> tuple[dict, dict]:
+def tune_merging(segmenter: RGBSegmenter, sets: list[list[Path]], say) -> tuple[dict, dict]:
     """The mask erosion (EROSIONS), category rule (the paper's one category, or any) and h
-    (THRESHOLDS) with the best point mAP, then AP50, on the validation scenes. Returns (the
-    chosen merge settings, the mAP and AP50 of every combination)."""
-    prepared = []
-    for scene_dir in val_dirs:
-        sample = load_sample(scene_dir)
-        scene = load_scene(scene_dir)
-        prepared.append((scene, sample, segmenter.view_masks(scene)))
+    (THRESHOLDS) with the best mean point mAP (then AP50) over the validation ``sets`` of
+    scene folders. Returns (the chosen merge settings, the mAP and AP50 of every
+    combination, with the mAP of each set)."""
+    prepared = [
+        [(scene, load_sample(d), segmenter.view_masks(scene)) for d, scene in ((d, load_scene(d)) for d in dirs)]
+        for dirs in sets
+    ]
     results, scores = {}, {}
     for erosion in EROSIONS:
         merge = replace(segmenter.merge, erosion=erosion)
-        parts = [partitions(sample.points, scene.views, masks, merge) for scene, sample, masks in prepared]
+        parts = [
+            [partitions(sample.points, scene.views, masks, merge) for scene, sample, masks in group]
+            for group in prepared
+        ]
         for across, threshold in itertools.product((False, True), THRESHOLDS):
-            scenes = []
-            for (scene, sample, _), scene_parts in zip(prepared, parts, strict=True):
-                merged = merge_partitions(sample.points, scene_parts, threshold, across, merge.chamfer_samples)
-                prediction = segmentation_from_partitions(sample.points, merged, len(scene.views), merge)
-                scenes.append(
-                    SceneInstances(
-                        sample.instance,
-                        sample.instance_category,
-                        prediction.instance,
-                        prediction.instance_category,
-                        prediction.instance_score,
-                    )
-                )
-            result = segmentation_ap(scenes, CATEGORY_NAMES)
+            per_set = [
+                _merged_ap(group, group_parts, threshold, across, merge)
+                for group, group_parts in zip(prepared, parts, strict=True)
+            ]
             rule = "any category" if across else "one category"
             key = f"erosion {erosion}, {rule}, h {threshold:g}"
-            results[key] = {
-                "erosion": erosion,
-                "across_categories": across,
-                "h": threshold,
-                "mAP": result.mAP,
-                "AP50": result.AP50,
-            }
-            scores[(erosion, across, threshold)] = (result.mAP, result.AP50)
-            say(f"{key} m^2: val mAP {100 * result.mAP:.1f}, AP50 {100 * result.AP50:.1f}")
+            settings = {"erosion": erosion, "across_categories": across, "h": threshold}
+            results[key], scores[(erosion, across, threshold)] = tuning_row(f"{key} m^2", settings, per_set, say)
     erosion, across, threshold = max(scores, key=lambda chosen: scores[chosen])
     return {"erosion": erosion, "across_categories": across, "chamfer_threshold": threshold}, results
+
+
+def _merged_ap(group: list, group_parts: list, threshold: float, across: bool, merge):
+    """Point segmentation AP of one validation set merged with these settings."""
+    scenes = []
+    for (scene, sample, _), scene_parts in zip(group, group_parts, strict=True):
+        merged = merge_partitions(sample.points, scene_parts, threshold, across, merge.chamfer_samples)
+        prediction = segmentation_from_partitions(sample.points, merged, len(scene.views), merge)
+        scenes.append(
+            SceneInstances(
+                sample.instance,
+                sample.instance_category,
+                prediction.instance,
+                prediction.instance_category,
+                prediction.instance_score,
+            )
+        )
+    return segmentation_ap(scenes, CATEGORY_NAMES)
 
 
 def train_rgb_segmentation(
@@ -130,12 +135,14 @@ def train_rgb_segmentation(
     train: ImageTrainConfig | None = None,
     config: RGBSegConfig | None = None,
     progress: bool = True,
+    tune_also: list[Path] | tuple[Path, ...] = (),
 ) -> dict:
     """Train on the views of ``dataset/train`` (2D mask AP of ``dataset/val`` after every
-    epoch), tune the merging on the validation scenes, write ``out``; checkpoints and
-    resume as the training engine does them (docs/training.md)."""
+    epoch), tune the merging on the validation scenes (the mean over ``dataset/val`` and the
+    val split of every ``tune_also`` dataset), write ``out``; checkpoints and resume as the
+    training engine does them (docs/training.md)."""
     train, config = train or ImageTrainConfig(), config or RGBSegConfig()
-    run = Run.open(dataset, out, train, progress)
+    run = Run.open(dataset, out, train, progress, tune_also)
     # Only what shapes the weights: merging and decoding settings may change without retraining.
     run.settings["network"] = asdict(config.network)
     run.say(f"reading the views of {len(run.train_dirs)} training and {len(run.val_dirs)} validation scenes ...")
@@ -194,5 +201,5 @@ class _RGBHooks:
         run, trained = result.run, result.trained["network"]
         save_rgb_model(run.out, trained.network, self.config, {"history": trained.history})  # for the segmenter
         run.say("tuning the mask erosion, the category rule and h of the merging on the validation scenes ...")
-        best, tuning = tune_merging(RGBSegmenter(run.out, self.train.device), run.val_dirs, run.say)
+        best, tuning = tune_merging(RGBSegmenter(run.out, self.train.device), run.tune_dirs, run.say)
         return {"best": best, "tuning": tuning}
