@@ -257,15 +257,18 @@ def scene_dirs(split: str | Path) -> list[Path]:
     return sorted(p for p in split.iterdir() if p.is_dir() and not p.name.startswith(layout.TMP_PREFIX))
 
 
+def _split_scenes(dataset: Path, split: str, limit: int) -> list[Path]:
+    """The first ``limit`` scenes of ``dataset/split``; a missing split is a one-line error."""
+    if not (dataset / split).is_dir():
+        raise ClutterShapeError(
+            f"{dataset / split} not found: simulate it first (clutter-shape simulate {dataset} --split {split} ...)"
+        )
+    return scene_dirs(dataset / split)[:limit]
+
+
 def train_val_scenes(dataset: Path, max_train: int, max_val: int) -> tuple[list[Path], list[Path]]:
     """The first scenes of ``dataset/train`` and ``dataset/val``, as training uses them."""
-    for split in ("train", "val"):
-        if not (dataset / split).is_dir():
-            raise ClutterShapeError(
-                f"{dataset / split} not found: simulate it first (clutter-shape simulate {dataset} --split {split} ...)"
-            )
-    train_dirs = scene_dirs(dataset / "train")[:max_train]
-    val_dirs = scene_dirs(dataset / "val")[:max_val]
+    train_dirs, val_dirs = _split_scenes(dataset, "train", max_train), _split_scenes(dataset, "val", max_val)
     if not train_dirs or not val_dirs:
         raise ClutterShapeError(f"{dataset}: the train and val splits need at least one scene each")
     return train_dirs, val_dirs
@@ -273,11 +276,7 @@ def train_val_scenes(dataset: Path, max_train: int, max_val: int) -> tuple[list[
 
 def val_scenes(dataset: Path, max_val: int) -> list[Path]:
     """The first scenes of ``dataset/val`` (a dataset that only validates needs no train split)."""
-    if not (dataset / "val").is_dir():
-        raise ClutterShapeError(
-            f"{dataset / 'val'} not found: simulate it first (clutter-shape simulate {dataset} --split val ...)"
-        )
-    dirs = scene_dirs(dataset / "val")[:max_val]
+    dirs = _split_scenes(dataset, "val", max_val)
     if not dirs:
         raise ClutterShapeError(f"{dataset / 'val'}: no scenes")
     return dirs

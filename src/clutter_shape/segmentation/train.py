@@ -229,6 +229,7 @@ class _PointHooks:
         self.train, self.config, self.tuning = train, config, tuning
         self._load_training, self._items, self.training_scenes = load_training, None, training_scenes
         self.tune_sets, self.val_items = tune_sets, tune_sets[0]
+        self.refiner: ProposalNet | None = None
 
     @property
     def items(self) -> list[_Prepared]:
@@ -237,7 +238,6 @@ class _PointHooks:
         if self._items is None:
             self._items = self._load_training()
         return self._items
-        self.refiner: ProposalNet | None = None
 
     def train_refiner(self, result: Fit) -> dict:
         examples = ProposalExamples([item.sample for item in self.items], self.config.grouping.min_points)
