@@ -246,3 +246,37 @@ def test_unknown_device_is_a_one_line_error(capsys, ten_object_scene, untrained_
     code = main([*args, "--model", str(untrained_model), "--device", "gpu"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "--device" in err[0]
+
+
+def test_refiner_proposals_are_stretched_within_the_range():
+    from clutter_shape.segmentation.refine import _stretch
+
+    rng = np.random.default_rng(0)
+    features = np.tile(np.array([[1.0, 1.0, 1.0, 0.5]], np.float32), (4, 1))
+    assert _stretch(features, rng, (1.0, 1.0)) is features
+    drawn = np.stack([_stretch(features, rng, (0.8, 1.25))[0] for _ in range(400)])
+    assert np.all((drawn[:, :3] >= 0.8 - 1e-6) & (drawn[:, :3] <= 1.25 + 1e-6))
+    assert np.allclose(drawn[:, 3], 0.5 * drawn[:, 2])  # the height stretches with z
+    same = np.isclose(drawn[:, 0], drawn[:, 1])
+    assert 0.4 < same.mean() < 0.6  # x and y alike half the time, else independent
+    assert np.log(drawn[:, 2]).std() > 0.1 and abs(np.log(drawn[:, 2]).mean()) < 0.03
+
+
+def test_a_stretched_training_scene_keeps_its_offsets_pointing_at_the_centres(tiny_dataset):
+    from clutter_shape.dataset.reader import scene_dirs
+    from clutter_shape.segmentation.samples import load_samples
+    from clutter_shape.segmentation.train import _batch, _Prepared
+
+    item = _Prepared(load_samples(scene_dirs(tiny_dataset / "train")[:1])[0], SMALL)
+    plain = _batch([item], None)
+    features, hierarchy, semantic, offsets = _batch([item], np.random.default_rng(3), (0.8, 1.25))
+    points = hierarchy.points[0].astype(np.float64)
+    assert np.array_equal(semantic, plain[2]) and not np.allclose(points, plain[1].points[0])
+    instance = item.sample.instance
+    for i in np.unique(instance[instance >= 0]):
+        own = instance == i
+        assert np.allclose(points[own] + offsets[own], points[own].mean(axis=0), atol=1e-5)
+    above = plain[1].points[0][:, 2] > 0.005
+    height = points[above, 2] / plain[1].points[0][above, 2]  # z stretches about the table
+    assert np.allclose(height, height[0], rtol=1e-4) and 0.8 - 1e-4 < height[0] < 1.25 + 1e-4
+    assert np.allclose(features[above, 2] / points[above, 2], features[above, 2][0] / points[above, 2][0], rtol=1e-4)

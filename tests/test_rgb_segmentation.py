@@ -21,7 +21,7 @@ from clutter_shape.segmentation.rgb.config import (
     MergeConfig,
     RGBSegConfig,
 )
-from clutter_shape.segmentation.rgb.data import depth_normals, network_input, scene_view_images
+from clutter_shape.segmentation.rgb.data import depth_normals, network_input, scene_view_images, smooth_depth
 from clutter_shape.segmentation.rgb.detect import detect, fast_nms
 from clutter_shape.segmentation.rgb.merge import (
     Partition,
@@ -211,6 +211,31 @@ def test_depth_normals_of_a_tilted_plane_and_around_holes():
     assert torch.allclose(normals.norm(dim=0)[0:8, 0:8], torch.ones(8, 8))
     flat = depth_normals(torch.full((1, 1, 8, 8), 0.7), torch.tensor([300.0]))[0]
     assert torch.allclose(flat, torch.tensor([0.0, 0.0, 1.0])[:, None, None].expand(3, 8, 8))
+
+
+def test_smoothed_depth_calms_sensor_noise_and_keeps_edges_and_holes():
+    rng = np.random.default_rng(0)
+    cols = np.mgrid[0:40, 0:40][1].astype(np.float32)
+    plane = 0.6 + 0.002 * cols
+    plane[:, 30:] = 0.8  # a step of 20 cm: another surface
+    plane[5, 5] = 0.0  # a missing measurement
+    exact = torch.from_numpy(plane)[None, None]
+    noisy = torch.where(exact > 0, exact + torch.from_numpy(rng.normal(0, 0.0013, plane.shape)).float(), exact)
+    focal = torch.tensor([300.0])
+    reference = depth_normals(exact, focal)
+
+    def median_angle(depth: torch.Tensor) -> float:
+        cosine = (depth_normals(depth, focal) * reference)[0].sum(0)[8:32, 8:28]
+        return float(torch.rad2deg(torch.acos(cosine.clamp(-1, 1))).median())
+
+    assert median_angle(noisy) > 15  # raw normals of 1.3 mm noise at 2 mm a pixel
+    assert median_angle(smooth_depth(noisy, 5, 0.03)) < 5
+    smoothed = smooth_depth(exact, 5, 0.03)
+    assert torch.equal(smooth_depth(exact, 1, 0.03), exact)
+    assert smoothed[0, 0, 5, 5] == 0  # missing stays missing
+    assert torch.allclose(smoothed[0, 0, 10:30, 10:26], exact[0, 0, 10:30, 10:26], atol=1e-6)  # a plane stays put
+    assert torch.allclose(smoothed[0, 0, :, 30:], exact[0, 0, :, 30:])  # the far surface ignores the near one
+    assert float(smoothed[0, 0, 20, 29]) == pytest.approx(0.6 + 0.002 * 28, abs=1e-6)  # edge: 27-29 only
 
 
 def test_the_shipped_model_segments_a_fresh_scene(ten_object_scene):

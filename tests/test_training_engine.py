@@ -57,7 +57,7 @@ class TinyHooks:
         return f"mse {record['mse']:.3f} | val {record['val_mse']:.3f}"
 
 
-def _fit(out: Path, hooks: TinyHooks, train: TinyTrain | None = None, calls: list | None = None):
+def _fit(out: Path, hooks: TinyHooks, train: TinyTrain | None = None, calls: list | None = None, prepare_settings=None):
     train = train or TinyTrain()
     run = Run(out.parent, out, train, [out.parent], [], progress=False, settings={"train": vars(train).copy()})
 
@@ -74,7 +74,7 @@ def _fit(out: Path, hooks: TinyHooks, train: TinyTrain | None = None, calls: lis
         return {}
 
     stages = [
-        Once("prepare", prepare, restore),
+        Once("prepare", prepare, restore, settings=prepare_settings),
         Once("set offset", keep_offset),
         Epochs("net", hooks, train.epochs, 8, train.learning_rate, 1e-4),
     ]
@@ -105,6 +105,18 @@ def test_resume_after_an_interrupted_epoch_gives_the_same_weights(tmp_path):
     again = _fit(tmp_path / "b.pt", TinyHooks(stop_at=(0, 0)))  # all done: no step is taken
     assert again.trained["net"].history == whole.trained["net"].history
     assert again.trained["net"].metrics == {"val_mse": whole.trained["net"].history[-1]["val_mse"]}
+
+
+def test_a_kept_stage_with_changed_settings_runs_again_and_later_stages_are_kept(tmp_path):
+    calls = []
+    first = _fit(tmp_path / "a.pt", TinyHooks(), calls=calls, prepare_settings={"range": (0.8, 1.25)})
+    _fit(tmp_path / "a.pt", TinyHooks(stop_at=(0, 0)), calls=calls, prepare_settings={"range": (0.8, 1.25)})
+    assert calls == ["prepare"]  # same settings (a tuple, saved as a list): restored
+    again = _fit(tmp_path / "a.pt", TinyHooks(stop_at=(0, 0)), calls=calls, prepare_settings={"range": (0.7, 1.4)})
+    assert calls == ["prepare", "prepare"]  # changed: rerun, while the trained epochs are kept
+    assert again.trained["net"].history == first.trained["net"].history
+    saved = torch.load(checkpoint_path(tmp_path / "a.pt"), weights_only=True)
+    assert saved["stages"]["prepare"]["settings"] == {"range": [0.7, 1.4]}
 
 
 def test_a_checkpoint_of_other_settings_is_refused(tmp_path):

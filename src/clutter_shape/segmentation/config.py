@@ -58,10 +58,16 @@ class GroupingConfig:
 class TrainConfig:
     """Training of the point network (``clutter-shape train segmentation --method point``)."""
 
-    epochs: int = 12
+    epochs: int = 10
     """A `kinect` cloud holds about 1.7 times the points of an exact one (noise thickens
-    surfaces), so an epoch of 300 scenes takes about 3.5 min on 2 CPU cores; 12 of them
-    (18 with exact depth) are what the shipped model trained."""
+    surfaces), so an epoch of 300 scenes takes about 3.5 min on 2 CPU cores; 10 of them fit
+    the whole run (fusing, refiner, tuning) in about 45 min."""
+    stretch_range: tuple[float, float] = (0.8, 1.25)
+    """Each training scene is stretched by a factor per axis drawn log-uniformly from this
+    range (x and y about the workspace centre, z about the table), with its offsets: the
+    held-out YCB meshes are deformed by 0.75-1.25, the training ones by 0.85-1.15, and
+    unseen procedural shapes leave the training ranges, so centres and categories must
+    hold for objects a little longer, wider or taller than any seen. (1, 1) turns it off."""
     scenes_per_step: int = 2
     learning_rate: float = 2e-3
     weight_decay: float = 1e-4
@@ -94,7 +100,14 @@ class RefineConfig:
     points: int = 256
     """Points sampled from each proposal."""
     width: int = 128
-    epochs: int = 30
+    epochs: int = 60
+    scale_range: tuple[float, float] = (0.8, 1.25)
+    """Each training proposal is stretched by a factor drawn log-uniformly from this range
+    per axis (x and y alike half the time), so that an unseen instance a little longer,
+    wider or taller than the training ones keeps its category. On the validation scenes of
+    unseen instances (`data_unseen`), with the shipped backbone: whole-instance accuracy
+    59.6% -> 61.6% at 30 epochs and 66.7% at 60 (mAP 20.6 -> 23.3); 0.7-1.4 gave 61.6% but
+    cost 7 mAP on seen instances. (1, 1) turns it off."""
     batch: int = 64
     learning_rate: float = 2e-3
     seed: int = 0

@@ -14,6 +14,7 @@ import torch
 from scipy.spatial import cKDTree
 from torch import nn
 
+from clutter_shape.segmentation.augment import is_identity, stretch_factors
 from clutter_shape.segmentation.config import RefineConfig
 from clutter_shape.segmentation.samples import CloudSample
 
@@ -63,15 +64,28 @@ def _rotate_z(features: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return out
 
 
+def _stretch(features: np.ndarray, rng: np.random.Generator, scale_range: tuple[float, float]) -> np.ndarray:
+    """Proposal features stretched per axis about the centroid (the height about the table)."""
+    if is_identity(scale_range):
+        return features
+    factors = stretch_factors(rng, scale_range)
+    out = features.copy()
+    out[:, :3] *= factors.astype(np.float32)
+    out[:, 3] *= np.float32(factors[2])
+    return out
+
+
 def _touch(tree: cKDTree, points: np.ndarray, gap: float = 0.006) -> bool:
     return bool(np.isfinite(tree.query(points, distance_upper_bound=gap)[0]).any())
 
 
 class ProposalExamples:
     """Training proposals drawn from ground truth: whole instances, cut instances (IoU =
-    kept fraction) and two touching instances merged (IoU = larger part / union)."""
+    kept fraction) and two touching instances merged (IoU = larger part / union), each
+    stretched by a random factor per axis within ``scale_range``."""
 
-    def __init__(self, samples: list[CloudSample], min_points: int = 30):
+    def __init__(self, samples: list[CloudSample], min_points: int = 30, scale_range: tuple[float, float] = (1.0, 1.0)):
+        self.scale_range = scale_range
         self.instances: list[tuple[np.ndarray, int, list[int]]] = []  # points, category, touching
         for sample in samples:
             ids = [i for i in sample.instance_category if np.sum(sample.instance == i) >= min_points]
@@ -104,7 +118,8 @@ class ProposalExamples:
                 category = other_category
             iou = max(len(points), len(other)) / union
             points = np.concatenate([points, other])
-        return _rotate_z(proposal_features(points, count, rng), rng), category, iou
+        features = _stretch(proposal_features(points, count, rng), rng, self.scale_range)
+        return _rotate_z(features, rng), category, iou
 
 
 def train_refiner(

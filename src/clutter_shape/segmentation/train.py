@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +22,7 @@ from torch.nn import functional as F
 
 from clutter_shape.evaluation.segmentation_ap import SceneInstances, segmentation_ap
 from clutter_shape.objects.categories import CATEGORY_NAMES
+from clutter_shape.segmentation.augment import is_identity, stretch_factors
 from clutter_shape.segmentation.config import GroupingTuningConfig, PointSegConfig, TrainConfig
 from clutter_shape.segmentation.hierarchy import Hierarchy, build_hierarchy, concatenate
 from clutter_shape.segmentation.model_io import save_model
@@ -52,28 +53,35 @@ class _Prepared:
 
 
 def _batch(
-    items: list[_Prepared], rng: np.random.Generator | None
+    items: list[_Prepared], rng: np.random.Generator | None, stretch_range: tuple[float, float] = (1.0, 1.0)
 ) -> tuple[np.ndarray, Hierarchy, np.ndarray, np.ndarray]:
     """Features, hierarchy, semantic and offset targets of several scenes, augmented when
-    ``rng`` is given (rotation about z, mirror, colour jitter: all leave the hierarchy valid)."""
+    ``rng`` is given: rotation about z, mirror, colour jitter and a per-axis stretch within
+    ``stretch_range``. The hierarchy's neighbour lists are kept: a rotation leaves them
+    exact, a stretch of a few tens of percent leaves them near enough."""
     features, hierarchies, semantics, offsets = [], [], [], []
     for item in items:
-        rotation = np.eye(3) if rng is None else _rotation_z(rng.uniform(0, 2 * np.pi), bool(rng.integers(2)))
+        transform = np.eye(3) if rng is None else _rotation_z(rng.uniform(0, 2 * np.pi), bool(rng.integers(2)))
         colors = item.sample.colors.astype(np.float32)
         if rng is not None:
             colors = np.clip(colors * rng.uniform(0.8, 1.2, 3) + rng.normal(0, 8, 3), 0, 255)
-        points = item.sample.points @ rotation.T.astype(np.float32)
-        normals = None if item.normals is None else item.normals @ rotation.T.astype(np.float32)
+            if not is_identity(stretch_range):
+                transform = np.diag(stretch_factors(rng, stretch_range)) @ transform  # the table stays at z = 0
+        points = item.sample.points @ transform.T.astype(np.float32)
+        normals = None
+        if item.normals is not None:  # normals map by the inverse transpose
+            normals = item.normals @ np.linalg.inv(transform).astype(np.float32)
+            normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-9)
         features.append(input_features(points, colors, normals))
         hierarchies.append(
             Hierarchy(
-                points=[(p @ rotation.T).astype(np.float32) for p in item.hierarchy.points],
+                points=[(p @ transform.T).astype(np.float32) for p in item.hierarchy.points],
                 neighbours=item.hierarchy.neighbours,
                 parents=item.hierarchy.parents,
             )
         )
         semantics.append(item.semantic)
-        offsets.append((item.offsets @ rotation.T).astype(np.float32))
+        offsets.append((item.offsets @ transform.T).astype(np.float32))
     return np.concatenate(features), concatenate(hierarchies), np.concatenate(semantics), np.concatenate(offsets)
 
 
@@ -194,7 +202,7 @@ def train_point_segmentation(
     result = fit(
         run,
         [
-            Once("refiner", hooks.train_refiner, hooks.restore_refiner),
+            Once("refiner", hooks.train_refiner, hooks.restore_refiner, settings=asdict(config.refine)),
             Epochs("backbone", hooks, train.epochs, train.scenes_per_step, train.learning_rate, train.weight_decay),
             Once("grouping tuning", hooks.tune),
         ],
@@ -240,11 +248,11 @@ class _PointHooks:
         return self._items
 
     def train_refiner(self, result: Fit) -> dict:
-        examples = ProposalExamples([item.sample for item in self.items], self.config.grouping.min_points)
+        refine = self.config.refine
+        samples = [item.sample for item in self.items]
+        examples = ProposalExamples(samples, self.config.grouping.min_points, refine.scale_range)
         result.run.say(f"training the proposal refiner on {len(examples)} instances ...")
-        self.refiner = train_refiner(
-            examples, len(CATEGORY_NAMES), self.config.refine, self.train.device, result.run.say
-        )
+        self.refiner = train_refiner(examples, len(CATEGORY_NAMES), refine, self.train.device, result.run.say)
         return {"network": self.refiner.state_dict()}
 
     def restore_refiner(self, state: dict) -> None:
@@ -260,7 +268,8 @@ class _PointHooks:
 
     def loss(self, network: PointSegNet, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
         device = self.train.device
-        features, hierarchy, semantic, offsets = _batch([self.items[i] for i in batch.indices], batch.rng)
+        items = [self.items[i] for i in batch.indices]
+        features, hierarchy, semantic, offsets = _batch(items, batch.rng, self.train.stretch_range)
         outputs = network(torch.from_numpy(features).to(device), hierarchy_tensors(hierarchy, device))
         loss = point_losses(
             outputs,

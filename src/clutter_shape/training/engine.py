@@ -20,6 +20,7 @@ step and the checkpoint, so a data-parallel wrapper (torch DDP) would slot in th
 from __future__ import annotations
 
 import contextlib
+import json
 import operator
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -152,11 +153,14 @@ class Epochs:
 @dataclass
 class Once:
     """A stage run once. ``run`` returns its state (tensors and JSON-able values); with
-    ``restore`` that state is kept in the checkpoint and restored on resume instead of rerun."""
+    ``restore`` that state is kept in the checkpoint and restored on resume instead of rerun,
+    as long as it was made with the same ``settings`` (a changed refiner retrains, say,
+    while the stages after it that the run's settings cover are kept)."""
 
     name: str
     run: Callable[[Fit], dict]
     restore: Callable[[dict], None] | None = None
+    settings: dict | None = None
 
 
 @dataclass
@@ -220,14 +224,17 @@ def _save(run: Run, done: dict, result: Fit) -> None:
 
 
 def _once(run: Run, stage: Once, done: dict, result: Fit) -> None:
-    if stage.restore is not None and stage.name in done:
-        try:
-            stage.restore(done[stage.name])
-        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-            raise refuse_resume(run.checkpoint, exc) from None
-        result.results[stage.name] = done[stage.name]
-        return
-    state = stage.run(result)
+    kept, settings = done.get(stage.name), json.loads(json.dumps(stage.settings))  # tuples as lists
+    if stage.restore is not None and kept is not None:
+        if kept.get("settings") == settings:
+            try:
+                stage.restore(kept)
+            except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+                raise refuse_resume(run.checkpoint, exc) from None
+            result.results[stage.name] = kept
+            return
+        run.say(f"the {stage.name}'s settings changed since {run.checkpoint}: running it again")
+    state = {**stage.run(result), "settings": settings}
     result.results[stage.name] = state
     if stage.restore is not None:
         done[stage.name] = state

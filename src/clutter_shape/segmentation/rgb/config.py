@@ -18,6 +18,19 @@ class ImageNetConfig:
     use_normals: bool = True
     """Feed surface normals computed from depth as three more channels (flat faces against
     curved ones: boxes, cans and bottles of unseen instances are told apart by shape)."""
+    normal_window: int = 1
+    """Average the depth over this many pixels square (neighbours on the same surface only)
+    before the normals are taken; 1 takes them raw. Raw normals of a `kinect` view are
+    mostly noise (per-pixel noise of about 1.3 mm at 0.65 m against 2.2 mm between pixels):
+    on a validation scene's five views the median angle between `kinect` and exact-depth
+    normals is 19.9 degrees raw and 2.9 with a 5-pixel window (3: 5.9, 7: 1.9). A network
+    trained with window 5 did not beat the shipped raw-normal one on validation (mAP 59.3 /
+    50.4 / 30.5 on `kinect`, exact-depth and unseen-instance scenes, against 61.2 / 49.2 /
+    34.0), so raw normals stay the default; the switch is here for sensors noisier still."""
+    normal_depth_tolerance: float = 0.03
+    """With ``normal_window`` > 1: neighbours further than this in depth (metres) from the
+    centre pixel are another surface and stay out of its average, so object edges stay sharp
+    (1 cm also drops many of the sensor's own outliers: 4.6 degrees at window 5)."""
     channels: tuple[int, ...] = (24, 32, 64, 96, 128)
     """Backbone widths at strides 2, 4, 8, 16, 32."""
     fpn: int = 64
@@ -111,7 +124,8 @@ class RGBSegConfig:
             known = {f.name for f in fields(kind)}
             return kind(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items() if k in known})
 
-        network = {"use_normals": False, **data.get("network", {})}  # models from before normals lack the key
+        # models from before normals, and from before their smoothing, lack the keys
+        network = {"use_normals": False, "normal_window": 1, **data.get("network", {})}
         return cls(
             network=build(ImageNetConfig, network),  # type: ignore[arg-type]
             detect=build(DetectConfig, data.get("detect", {})),  # type: ignore[arg-type]

@@ -74,6 +74,24 @@ def load_view_images(
     return [view for views in per_scene for view in views]
 
 
+def smooth_depth(depth: torch.Tensor, window: int, tolerance: float) -> torch.Tensor:
+    """(B, 1, h, w) depth averaged over a window x window neighbourhood, counting only the
+    measured neighbours within ``tolerance`` (m) of the centre pixel (the same surface).
+    Missing pixels stay missing; window <= 1 returns the depth as it is."""
+    if window <= 1:
+        return depth
+    radius, (h, w) = window // 2, depth.shape[-2:]
+    padded = F.pad(depth, (radius, radius, radius, radius))
+    total, count = torch.zeros_like(depth), torch.zeros_like(depth)
+    for dy in range(window):  # shifted views: a third of the time of one unfolded tensor
+        for dx in range(window):
+            neighbour = padded[..., dy : dy + h, dx : dx + w]
+            same = (neighbour > 0) & ((neighbour - depth).abs() < tolerance)
+            total += torch.where(same, neighbour, 0.0)
+            count += same
+    return torch.where(depth > 0, total / count.clamp_min(1), torch.zeros_like(depth))
+
+
 def depth_normals(depth: torch.Tensor, focal: torch.Tensor) -> torch.Tensor:
     """(B, 3, h, w) unit surface normals in the camera frame from (B, 1, h, w) depth (m) and
     (B,) focal lengths (px), by central differences: n ~ (-f z_u / z, -f z_v / z, 1), the
@@ -99,5 +117,6 @@ def network_input(views: list[ViewImage], config: ImageNetConfig) -> torch.Tenso
     if config.use_depth:
         channels.append(torch.where(depth > 0, (depth - DEPTH_CENTRE) / DEPTH_SPREAD, torch.zeros_like(depth)))
     if config.use_normals:
-        channels.append(depth_normals(depth, torch.tensor([v.focal for v in views], dtype=torch.float32)))
+        smoothed = smooth_depth(depth, config.normal_window, config.normal_depth_tolerance)
+        channels.append(depth_normals(smoothed, torch.tensor([v.focal for v in views], dtype=torch.float32)))
     return torch.cat(channels, dim=1)
