@@ -60,8 +60,8 @@ class TrainConfig:
 
     epochs: int = 10
     """A `kinect` cloud holds about 1.7 times the points of an exact one (noise thickens
-    surfaces), so an epoch of 300 scenes takes about 3.5 min on 2 CPU cores; 10 of them fit
-    the whole run (fusing, refiner, tuning) in about 45 min."""
+    surfaces), so an epoch of 300 scenes takes about 3.5 min on 2 CPU cores; with fusing, the
+    refiner and the tuning, the shipped model's 10 took 48 min in all."""
     stretch_range: tuple[float, float] = (0.8, 1.25)
     """Each training scene is stretched by a factor per axis drawn log-uniformly from this
     range (x and y about the workspace centre, z about the table), with its offsets: the
@@ -105,7 +105,7 @@ class RefineConfig:
     """Each training proposal is stretched by a factor drawn log-uniformly from this range
     per axis (x and y alike half the time), so that an unseen instance a little longer,
     wider or taller than the training ones keeps its category. On the validation scenes of
-    unseen instances (`data_unseen`), with the shipped backbone: whole-instance accuracy
+    unseen instances (`data_unseen`), with the backbone shipped before: whole-instance accuracy
     59.6% -> 61.6% at 30 epochs and 66.7% at 60 (mAP 20.6 -> 23.3); 0.7-1.4 gave 61.6% but
     cost 7 mAP on seen instances. (1, 1) turns it off."""
     batch: int = 64

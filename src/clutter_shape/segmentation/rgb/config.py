@@ -30,7 +30,7 @@ class ImageNetConfig:
     normal_depth_tolerance: float = 0.03
     """With ``normal_window`` > 1: neighbours further than this in depth (metres) from the
     centre pixel are another surface and stay out of its average, so object edges stay sharp
-    (1 cm also drops many of the sensor's own outliers: 4.6 degrees at window 5)."""
+    (1 cm leaves out too much of the sensor's own noise: 4.6 degrees at window 5, against 2.9)."""
     channels: tuple[int, ...] = (24, 32, 64, 96, 128)
     """Backbone widths at strides 2, 4, 8, 16, 32."""
     fpn: int = 64
