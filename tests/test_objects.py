@@ -65,6 +65,28 @@ def test_mug_x_points_at_the_handle(library):
     assert abs(centroid[1]) < 0.002
 
 
+def _bent_tube(thick_end: float) -> trimesh.Trimesh:
+    """A tube along x whose ends bend 2 cm towards -y, thicker towards ``thick_end`` * x."""
+    tube = trimesh.creation.cylinder(radius=0.015, height=0.18, sections=24)
+    tube = tube.subdivide_to_size(0.004)
+    v = np.asarray(tube.vertices)[:, [2, 1, 0]] * [1.0, 1.0, -1.0]  # axis along x, still closed
+    u = v[:, 0] / 0.09
+    radial = v[:, 1:] * (1.0 + 0.4 * thick_end * u)[:, None]
+    return trimesh.Trimesh(np.column_stack([v[:, 0], radial[:, 0] - 0.02 * u**2, radial[:, 1]]), tube.faces)
+
+
+@pytest.mark.parametrize("thick_end", [1.0, -1.0])
+@pytest.mark.parametrize("yaw", [0.0, 0.6, np.pi, 4.0])
+def test_arc_rule_turns_the_convex_side_to_plus_y(thick_end: float, yaw: float) -> None:
+    mesh = _bent_tube(thick_end)
+    mesh.apply_transform(trimesh.transformations.rotation_matrix(yaw, [0, 0, 1]))
+    canonical = mesh.copy().apply_transform(canonical_transform(mesh, "mesh_z", "arc"))
+    x, y = canonical.vertices[:, 0], canonical.vertices[:, 1]
+    middle, ends = np.abs(x) < 0.02, np.abs(x) > 0.07
+    assert y[middle].mean() - y[ends].mean() > 0.015  # the back (convex side) on +y
+    assert abs(canonical.extents[2] - 0.03 * (1 + 0.4)) < 0.004  # z kept
+
+
 def test_marker_z_is_its_symmetry_axis(library):
     extent = library.mesh(library.model_by_name("040_large_marker")).extent
     assert extent[2] > 5 * extent[0]

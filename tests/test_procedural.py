@@ -11,6 +11,7 @@ import trimesh
 from scipy.spatial import ConvexHull
 
 from clutter_shape.errors import ClutterShapeError
+from clutter_shape.objects.canonical import canonical_transform
 from clutter_shape.objects.categories import CATEGORY_NAMES, get_category
 from clutter_shape.objects.procedural import (
     PROCEDURAL_CATEGORIES,
@@ -100,6 +101,15 @@ def test_containers_hollow_and_open(meshes, category: str) -> None:
         cx, cy = rim[:, :2].mean(axis=0)
         hit = _first_hit_below(welded, cx, cy)
         assert hit < bottom + 0.5 * (top - bottom), (category, seed, hit, bottom, top)
+
+
+def test_bananas_are_in_the_frame_the_library_rule_gives(meshes) -> None:
+    """A generated banana is where ``canonical_transform`` (the ``arc`` rule) would put it:
+    no turn, at most the few degrees by which the tightest footprint rectangle tilts."""
+    rule = get_category("banana")
+    for _, seed, mesh in meshes["banana"]:
+        rotation = canonical_transform(_welded(mesh), rule.up, rule.x_axis)[:3, :3]
+        assert rotation[0, 0] > np.cos(np.radians(6)) and rotation[2, 2] > 0.999, seed
 
 
 def test_mug_handle_points_along_plus_x(meshes) -> None:

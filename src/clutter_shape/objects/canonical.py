@@ -3,7 +3,9 @@
 Origin at the bounding-box centre, z along the object's up or symmetry axis, x along
 the longest horizontal extent (the tightest rectangle around the footprint). Signs are
 fixed by one rule: each free axis points to where the bounding box reaches further
-past the surface centroid, which turns a mug's x towards its handle.
+past the surface centroid, which turns a mug's x towards its handle. A bent object
+(``arc``, the banana) instead turns the convex side of its bend to +y: the bend is its
+one strong asymmetry.
 
 The built-in library stores these transforms (``tools/build_ycb_library.py``); user
 libraries compute them when loaded, with this same code.
@@ -36,6 +38,24 @@ def _rotation_z_to(axis: np.ndarray) -> np.ndarray:
     return np.stack([x, y, z])
 
 
+BEND_MIN = 1e-3
+"""A footprint whose ends lie less than this (m) off its middle's line is straight: the
+``arc`` rule then falls back to the reach rule."""
+
+
+def _bend(mesh: trimesh.Trimesh, rot: np.ndarray) -> float:
+    """How far (m) the ends of the footprint lie towards +y from its middle, in the frame
+    ``rot``; 0 for a straight one. An area-weighted fit y = a x^2 + b x + c of the face
+    centres gives a (L/2)^2, with L the footprint's length along x."""
+    centres = mesh.triangles_center @ rot.T
+    x, y = centres[:, 0] - centres[:, 0].mean(), centres[:, 1]
+    weights = np.sqrt(mesh.area_faces)
+    design = np.stack([x**2, x, np.ones_like(x)], axis=1) * weights[:, None]
+    a = np.linalg.lstsq(design, y * weights, rcond=None)[0][0]
+    bend = float(a * (0.5 * np.ptp(x)) ** 2)
+    return bend if abs(bend) >= BEND_MIN else 0.0
+
+
 def canonical_transform(mesh: trimesh.Trimesh, up: UpRule = "mesh_z", x_axis: XRule = "footprint") -> np.ndarray:
     """The transform T_canon_from_mesh (4, 4) float64 that puts ``mesh`` in its canonical frame.
 
@@ -46,9 +66,10 @@ def canonical_transform(mesh: trimesh.Trimesh, up: UpRule = "mesh_z", x_axis: XR
     up : {"mesh_z", "longest"}
         ``mesh_z`` keeps the mesh's z as up; ``longest`` takes the principal axis of
         largest area-weighted spread (for objects whose symmetry axis lies flat).
-    x_axis : {"footprint", "handle"}
+    x_axis : {"footprint", "handle", "arc"}
         ``footprint``: long side of the tightest footprint rectangle; ``handle``: towards
-        the footprint point farthest from the vertical axis through the centroid.
+        the footprint point farthest from the vertical axis through the centroid; ``arc``:
+        the footprint's long side, the convex side of the bend towards +y.
     """
     centroid, cov = _area_weighted_centroid_and_cov(mesh)
     if up == "mesh_z":
@@ -64,7 +85,7 @@ def canonical_transform(mesh: trimesh.Trimesh, up: UpRule = "mesh_z", x_axis: XR
         offsets = pts[:, :2] - (rot @ centroid)[:2]
         far = offsets[np.argmax(np.einsum("ij,ij->i", offsets, offsets))]
         angle = -np.arctan2(far[1], far[0])
-    elif x_axis == "footprint":
+    elif x_axis in ("footprint", "arc"):
         # Tightest rectangle around the footprint; its long side becomes x.
         to_rect, rect_extent = trimesh.bounds.oriented_bounds_2D(pts[:, :2])
         angle = np.arctan2(to_rect[1, 0], to_rect[0, 0])
@@ -78,7 +99,9 @@ def canonical_transform(mesh: trimesh.Trimesh, up: UpRule = "mesh_z", x_axis: XR
     pts = mesh.vertices @ rot.T
     box_centre = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
     reach = box_centre - rot @ centroid
-    if x_axis == "footprint" and reach[0] < 0:  # turn 180 degrees about z
+    bend = _bend(mesh, rot) if x_axis == "arc" else 0.0
+    turn = bend > 0 if bend else x_axis != "handle" and reach[0] < 0
+    if turn:  # 180 degrees about z
         rot = np.diag([-1.0, -1.0, 1.0]) @ rot
     if up == "longest" and reach[2] < 0:  # turn 180 degrees about x
         rot = np.diag([1.0, -1.0, -1.0]) @ rot

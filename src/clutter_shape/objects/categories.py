@@ -13,7 +13,7 @@ from typing import Literal
 from clutter_shape.errors import ClutterShapeError
 
 UpRule = Literal["mesh_z", "longest"]
-XRule = Literal["footprint", "handle"]
+XRule = Literal["footprint", "handle", "arc"]
 
 
 @dataclass(frozen=True)
@@ -35,7 +35,9 @@ class Category:
     x_axis: XRule = "footprint"
     """How the canonical x axis is found: ``footprint`` takes the long side of the
     tightest rectangle around the footprint; ``handle`` points at the footprint point
-    farthest from the vertical axis through the centroid (a mug's handle)."""
+    farthest from the vertical axis through the centroid (a mug's handle); ``arc``: the
+    footprint's long side, turned so the bend's convex side faces +y (a banana's back: its
+    stem and tip barely differ, so the reach rule would pick a side at random)."""
 
 
 CATEGORIES: tuple[Category, ...] = (
@@ -44,7 +46,7 @@ CATEGORIES: tuple[Category, ...] = (
     Category("can", symmetric=True, concave=False),
     Category("bottle", symmetric=False, concave=False),
     Category("marker", symmetric=True, concave=False, up="longest"),
-    Category("banana", symmetric=False, concave=False),
+    Category("banana", symmetric=False, concave=False, x_axis="arc"),
     Category("pear", symmetric=False, concave=False),
     Category("fruit", symmetric=True, concave=False),
     Category("mug", symmetric=False, concave=True, x_axis="handle"),

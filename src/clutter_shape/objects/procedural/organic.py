@@ -89,12 +89,17 @@ def make_pear(p: dict[str, float], rng: np.random.Generator) -> tuple[Manifold, 
 def make_banana(p: dict[str, float], rng: np.random.Generator) -> tuple[Manifold, None]:
     """A banana lying flat: a polygonal (5-7 sides) cross-section swept along a circular
     arc in the x-y plane, chord along x, thickest in the middle, tapering to a blunt
-    tip at one end and a thin stem at the other; ``flatten`` squeezes it in z."""
+    tip at one end and a thin stem at the other (-x); ``flatten`` squeezes it in z.
+
+    The ends bend towards -y, so the convex back faces +y as the canonical ``arc`` rule
+    (``objects.canonical``) has it; of the two frames that leaves (stem at +x or -x, up or
+    down), stem at -x lies closest to the YCB banana (a scaled chamfer distance of about 26
+    against 41 mm^2 over the training instances)."""
     length, angle, radius = p["length"], p["curvature"], p["radius"]
     rho = length / angle
     phi = np.linspace(-0.5 * angle, 0.5 * angle, 40)
-    arc = np.column_stack([rho * np.sin(phi), rho * (1.0 - np.cos(phi)), np.zeros_like(phi)])
-    tangent = np.array([np.cos(phi[-1]), np.sin(phi[-1]), 0.0])
+    arc = np.column_stack([-rho * np.sin(phi), -rho * (1.0 - np.cos(phi)), np.zeros_like(phi)])
+    tangent = np.array([-np.cos(phi[-1]), -np.sin(phi[-1]), 0.0])
     stem_t = np.linspace(0.0, 1.0, 6)[1:]
     stem = arc[-1] + p["stem_length"] * stem_t[:, None] * tangent
     centres = np.concatenate([arc, stem])
