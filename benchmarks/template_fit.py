@@ -23,6 +23,7 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
+from clutter_shape.geometry.chamfer import chamfer_distance
 from clutter_shape.objects.categories import CATEGORY_NAMES
 from clutter_shape.objects.library import load_library
 from clutter_shape.shape.templates import load_templates
@@ -33,10 +34,6 @@ TURNS = {
     "x 180": np.diag([1.0, -1.0, -1.0]),
     "y 180": np.diag([-1.0, 1.0, -1.0]),
 }
-
-
-def _chamfer_mm2(a: np.ndarray, b: np.ndarray) -> float:
-    return float(((cKDTree(b).query(a)[0] ** 2).mean() + (cKDTree(a).query(b)[0] ** 2).mean()) * 1e6)
 
 
 def _boxed(points: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -64,8 +61,10 @@ def main() -> None:
         if model.category not in wanted or model.split not in splits:
             continue
         truth = trimesh.sample.sample_surface(library.mesh(model).trimesh, args.points, seed=1)[0]
+        tree = cKDTree(truth)  # one tree for the four turns
         template = sampled[model.category]
-        rows[model.category].append([_chamfer_mm2(_boxed(template @ r.T, truth), truth) for r in TURNS.values()])
+        turned = [_boxed(template @ r.T, truth) for r in TURNS.values()]
+        rows[model.category].append([1e6 * chamfer_distance(t, truth, tree_b=tree) for t in turned])
     print(f"library {library.name}, {args.split} models; chamfer distance (mm^2) of the boxed template")
     print("| category | models | " + " | ".join(TURNS) + " | frame fits best |")
     print("|---|---|" + "---|" * (len(TURNS) + 1))

@@ -26,6 +26,16 @@ def transform_points(transform: np.ndarray, points: np.ndarray) -> np.ndarray:
     return points @ transform[:3, :3].T + transform[:3, 3]
 
 
+def rotation_z(angle: float) -> np.ndarray:
+    """(3, 3) float64 rotation by ``angle`` (radians) about z."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+MIRROR_X = np.diag([-1.0, 1.0, 1.0])
+"""The mirror x -> -x (augmentations flip scenes with it)."""
+
+
 def quaternion_to_matrix(quaternion_xyzw: np.ndarray) -> np.ndarray:
     """(3, 3) rotation from a unit quaternion in PyBullet's (x, y, z, w) order."""
     x, y, z, w = np.asarray(quaternion_xyzw, dtype=np.float64) / np.linalg.norm(quaternion_xyzw)

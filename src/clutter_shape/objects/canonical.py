@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
+from clutter_shape.geometry.transforms import rotation_z
 from clutter_shape.objects.categories import UpRule, XRule
 
 
@@ -93,8 +94,7 @@ def canonical_transform(mesh: trimesh.Trimesh, up: UpRule = "mesh_z", x_axis: XR
             angle += np.pi / 2
     else:
         raise ValueError(f"unknown x rule {x_axis!r}")
-    c, s = np.cos(angle), np.sin(angle)
-    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ rot
+    rot = rotation_z(angle) @ rot
 
     pts = mesh.vertices @ rot.T
     box_centre = 0.5 * (pts.min(axis=0) + pts.max(axis=0))

@@ -14,6 +14,7 @@ import torch
 from scipy.spatial import cKDTree
 from torch import nn
 
+from clutter_shape.geometry.transforms import MIRROR_X, rotation_z
 from clutter_shape.segmentation.augment import is_identity, stretch_factors
 from clutter_shape.segmentation.config import RefineConfig
 from clutter_shape.segmentation.samples import CloudSample
@@ -55,12 +56,12 @@ def proposal_features(points: np.ndarray, count: int, rng: np.random.Generator) 
 
 
 def _rotate_z(features: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    angle = rng.uniform(0, 2 * np.pi)
-    c, s = np.cos(angle), np.sin(angle)
-    out = features.copy()
-    out[:, 0], out[:, 1] = c * features[:, 0] - s * features[:, 1], s * features[:, 0] + c * features[:, 1]
+    """Proposal features turned about z by a random angle, then mirrored in x half the time."""
+    transform = rotation_z(rng.uniform(0, 2 * np.pi))
     if rng.integers(2):
-        out[:, 0] = -out[:, 0]
+        transform = MIRROR_X @ transform
+    out = features.copy()
+    out[:, :3] = features[:, :3] @ transform.T
     return out
 
 

@@ -21,6 +21,7 @@ import torch
 from torch.nn import functional as F
 
 from clutter_shape.evaluation.segmentation_ap import SceneInstances, segmentation_ap
+from clutter_shape.geometry.transforms import MIRROR_X, rotation_z
 from clutter_shape.objects.categories import CATEGORY_NAMES
 from clutter_shape.segmentation.augment import is_identity, stretch_factors
 from clutter_shape.segmentation.config import GroupingTuningConfig, PointSegConfig, TrainConfig
@@ -32,12 +33,6 @@ from clutter_shape.segmentation.refine import ProposalExamples, ProposalNet, tra
 from clutter_shape.segmentation.samples import CloudSample, load_samples
 from clutter_shape.training import Batch, Epochs, Fit, Once, Run, fit
 from clutter_shape.training.tuning import tuning_row
-
-
-def _rotation_z(angle: float, flip: bool) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return rotation @ np.diag([-1.0, 1.0, 1.0]) if flip else rotation
 
 
 class _Prepared:
@@ -61,7 +56,11 @@ def _batch(
     exact, a stretch of a few tens of percent leaves them near enough."""
     features, hierarchies, semantics, offsets = [], [], [], []
     for item in items:
-        transform = np.eye(3) if rng is None else _rotation_z(rng.uniform(0, 2 * np.pi), bool(rng.integers(2)))
+        transform = np.eye(3)
+        if rng is not None:
+            transform = rotation_z(rng.uniform(0, 2 * np.pi))
+            if rng.integers(2):
+                transform = transform @ MIRROR_X
         colors = item.sample.colors.astype(np.float32)
         if rng is not None:
             colors = np.clip(colors * rng.uniform(0.8, 1.2, 3) + rng.normal(0, 8, 3), 0, 255)

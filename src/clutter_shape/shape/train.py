@@ -12,6 +12,7 @@ import torch
 
 from clutter_shape.errors import ClutterShapeError
 from clutter_shape.geometry.chamfer import chamfer_torch
+from clutter_shape.geometry.transforms import rotation_z
 from clutter_shape.objects.categories import CATEGORY_NAMES, category_id, get_category
 from clutter_shape.objects.deformation import Deformation, deform_points
 from clutter_shape.shape.config import RegressorConfig, ShapeTrainConfig
@@ -23,11 +24,6 @@ from clutter_shape.training import Batch, Epochs, Run, fit
 
 CM = 100.0
 """The training loss is computed in centimetres (values of order one)."""
-
-
-def _rotation_z(angle: float) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]], dtype=np.float32)
 
 
 def augment(
@@ -51,9 +47,9 @@ def augment(
         observed = deform_points(observed, extra, z_bounds) - offset
     observed, truth = observed * stretch, truth * stretch
     if symmetric:
-        turn = _rotation_z(rng.uniform(0, 2 * np.pi))
+        turn = rotation_z(rng.uniform(0, 2 * np.pi)).astype(np.float32)
         observed, truth = observed @ turn.T, truth @ turn.T
-    noise = _rotation_z(rng.normal(0, config.augment_yaw))
+    noise = rotation_z(rng.normal(0, config.augment_yaw)).astype(np.float32)
     observed = observed @ noise.T + rng.normal(0, config.augment_shift, 3)
     observed = observed + rng.normal(0, config.augment_jitter, observed.shape)
     return observed.astype(np.float32), truth.astype(np.float32)
