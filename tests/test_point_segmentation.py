@@ -17,6 +17,7 @@ from clutter_shape.dataset.reader import load_scene
 from clutter_shape.geometry.pointcloud import fuse_scene
 from clutter_shape.objects.categories import CATEGORY_NAMES, category_id
 from clutter_shape.segmentation.config import (
+    GroupingConfig,
     GroupingTuningConfig,
     PointNetConfig,
     PointSegConfig,
@@ -143,16 +144,23 @@ def test_training_runs_validates_and_resumes(tiny_dataset, tmp_path):
     assert model.config.network == SMALL.network and model.config.refine == SMALL.refine
     assert model.training["train_scenes"] == 2 and model.refiner is not None
     # The grouping is the best of the grid on the validation scene, and ships in the model.
+    # Then the semantic weight is tried at that grouping.
     tried = model.training["grouping_tuning"]
-    assert len(tried) == 4
-    best = max(tried.values(), key=lambda r: (r["mAP"], r["AP50"]))
+    rank = lambda r: (r["mAP"], r["AP50"])  # noqa: E731
+    grouping_rows = [r for r in tried.values() if "semantic_weight" not in r]
+    weight_rows = [r for r in tried.values() if "semantic_weight" in r]
+    assert len(grouping_rows) == 4 and [r["semantic_weight"] for r in weight_rows] == [0.0, 0.25, 0.5]
+    best = max(grouping_rows, key=rank)
     chosen = model.config.grouping
-    assert (chosen.link_radius, chosen.shift_tolerance, chosen.min_points) == (
-        best["link_radius"],
-        best["shift_tolerance"],
-        best["min_points"],
+    assert all(
+        (r["link_radius"], r["shift_tolerance"], r["min_points"])
+        == (chosen.link_radius, chosen.shift_tolerance, chosen.min_points)
+        == (best["link_radius"], best["shift_tolerance"], best["min_points"])
+        for r in weight_rows
     )
-    assert model.training["final_val"]["mAP"] == best["mAP"]
+    weighed = max(weight_rows, key=rank)
+    assert chosen.semantic_weight == weighed["semantic_weight"]
+    assert model.training["final_val"]["mAP"] == weighed["mAP"]
     # The same seed reproduces the weights; a rerun resumes from the last checkpoint.
     second = train_point_segmentation(tiny_dataset, tmp_path / "b.pt", config, SMALL, progress=False, tuning=grid)
     again = load_model(tmp_path / "b.pt").network
@@ -280,3 +288,51 @@ def test_a_stretched_training_scene_keeps_its_offsets_pointing_at_the_centres(ti
     height = points[above, 2] / plain[1].points[0][above, 2]  # z stretches about the table
     assert np.allclose(height, height[0], rtol=1e-4) and 0.8 - 1e-4 < height[0] < 1.25 + 1e-4
     assert np.allclose(features[above, 2] / points[above, 2], features[above, 2][0] / points[above, 2][0], rtol=1e-4)
+
+
+def test_blended_categories_weigh_refiner_against_backbone():
+    from clutter_shape.segmentation.predict import blend_categories
+
+    refined = np.array([[0.8, 0.2, 0.0], [0.2, 0.7, 0.1]])
+    semantic = np.array([[0.1, 0.9, 0.0], [0.3, 0.3, 0.4]])
+    assert blend_categories(refined, semantic, 0.0) is refined
+    assert np.allclose(blend_categories(refined, semantic, 1.0), semantic, atol=1e-5)
+    half = blend_categories(refined, semantic, 0.5)
+    assert np.allclose(half.sum(axis=1), 1.0)
+    # The geometric mean: sqrt(.8 * .1) < sqrt(.2 * .9), so the backbone's confidence turns the first.
+    assert list(half.argmax(axis=1)) == [1, 1]
+    assert list(blend_categories(refined, semantic, 0.25).argmax(axis=1)) == [0, 1]
+
+
+def test_model_files_from_before_the_blend_keep_the_refiner_alone():
+    data = PointSegConfig().to_json()
+    assert PointSegConfig.from_json(data).grouping.semantic_weight == GroupingConfig().semantic_weight
+    del data["grouping"]["semantic_weight"]
+    assert PointSegConfig.from_json(data).grouping.semantic_weight == 0.0
+
+
+def test_the_semantic_weight_renames_and_rescores_proposals(ten_object_scene):
+    from clutter_shape.segmentation.predict import PointSegmenter
+
+    cloud = fuse_scene(load_scene(ten_object_scene))
+    shipped = PointSegmenter()
+    alone, backbone = (shipped.with_grouping(semantic_weight=w) for w in (0.0, 1.0))
+    assert shipped.config.grouping.semantic_weight == load_model(shipped.model_path).config.grouping.semantic_weight
+    assert alone.network is shipped.network and alone.config.grouping.semantic_weight == 0.0
+    one, other = alone.segment(cloud), backbone.segment(cloud)
+    assert len(one.instance_score) and len(other.instance_score)
+    assert not np.array_equal(one.instance_score, other.instance_score)
+
+
+@pytest.mark.parametrize(
+    ("extra", "fragment"),
+    [
+        (["--method", "rgb", "--semantic-weight", "0.5"], "belongs to --method point"),
+        (["--method", "point", "--semantic-weight", "1.5"], "must lie in 0..1"),
+    ],
+)
+def test_impossible_semantic_weight_is_a_one_line_error(capsys, ten_object_scene, tmp_path, extra, fragment):
+    code = main(["segment", str(ten_object_scene), "--out", str(tmp_path / "p"), *extra])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and fragment in err[0]
+    assert not (tmp_path / "p").exists()

@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 import torch
+from conftest import IDEAL
 from PIL import Image
 from scipy import ndimage
 
@@ -34,6 +35,7 @@ from clutter_shape.segmentation.rgb.model_io import load_rgb_model, save_rgb_mod
 from clutter_shape.segmentation.rgb.network import ImageInstanceNet
 from clutter_shape.segmentation.rgb.targets import build_targets, losses
 from clutter_shape.segmentation.rgb.train import EROSIONS, THRESHOLDS, hue_rotation, train_rgb_segmentation
+from clutter_shape.sim.generate import generate_split
 
 SMALL = RGBSegConfig(network=ImageNetConfig(channels=(8, 8, 16, 16, 16), fpn=16, prototypes=4))
 
@@ -186,6 +188,27 @@ def test_training_runs_tunes_h_and_resumes(tiny_dataset, tmp_path):
     assert second["history"] == first["history"]
     resumed = train_rgb_segmentation(tiny_dataset, tmp_path / "a.pt", config, SMALL, progress=False)
     assert resumed["history"] == first["history"]
+
+
+def test_training_draws_views_from_another_rendering_of_the_same_scenes(capsys, tiny_dataset, tmp_path):
+    ideal = tmp_path / "ideal"  # the training scenes again, with exact depth and colour
+    generate_split(ideal, "train", scenes=2, objects=(5, 5), seed=21, config=IDEAL, progress=False)
+    config = ImageTrainConfig(epochs=1, batch_size=4, max_train_scenes=2, val_scenes=1)
+    plain = train_rgb_segmentation(tiny_dataset, tmp_path / "a.pt", config, SMALL, progress=False)
+    mixed = train_rgb_segmentation(tiny_dataset, tmp_path / "b.pt", config, SMALL, progress=False, train_also=[ideal])
+    assert plain["train_also"] == [] and mixed["train_also"] == ["ideal"]
+    a, b = (load_rgb_model(tmp_path / name).network.state_dict() for name in ("a.pt", "b.pt"))
+    assert any(not torch.allclose(a[k].float(), b[k].float()) for k in a)  # the exact views were trained on
+    other = tmp_path / "other"  # other scenes under the same names
+    generate_split(other, "train", scenes=2, objects=(5, 5), seed=23, config=IDEAL, progress=False)
+    out = tmp_path / "c.pt"
+    args = ["train", "segmentation", str(tiny_dataset), "--out", str(out)]
+    code = main([*args, "--method", "rgb", "--train-also", str(other)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "holds another scene" in err[0] and not out.exists()
+    code = main([*args, "--train-also", str(ideal)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "--method rgb only" in err[0]
 
 
 def test_hue_rotation_keeps_grey_and_brightness_and_turns_colours():

@@ -38,6 +38,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="rgb: unite close partitions of one category only (the paper's equation) or of any, the union "
         "taking the category its masks' scores favour (default: the model's, tuned on validation)",
     )
+    parser.add_argument(
+        "--semantic-weight",
+        type=float,
+        help="point: weight of the backbone's per-point scores against the refiner's in each instance's "
+        "category, 0..1 (default: the model's, tuned on validation)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(run=run)
 
@@ -63,12 +69,18 @@ def _segmenter(args: argparse.Namespace) -> Callable[[SceneData, FusedCloud, Pat
     from clutter_shape.segmentation.predict import PointSegmenter
 
     point = PointSegmenter(args.model, args.device)
+    if args.semantic_weight is not None:
+        point = point.with_grouping(semantic_weight=args.semantic_weight)
     return lambda scene, cloud, pred_dir: point.segment(cloud)
 
 
 def run(args: argparse.Namespace) -> int:
     if args.merge_categories is not None and args.method != "rgb":
         raise ClutterShapeError("--merge-categories belongs to --method rgb")
+    if args.semantic_weight is not None and args.method != "point":
+        raise ClutterShapeError("--semantic-weight belongs to --method point")
+    if args.semantic_weight is not None and not 0.0 <= args.semantic_weight <= 1.0:
+        raise ClutterShapeError(f"--semantic-weight must lie in 0..1, not {args.semantic_weight:g}")
     if (args.scene / layout.SCENE_CAMERA).is_file():
         jobs = [(args.scene, args.out)]
     elif args.scene.is_dir():

@@ -50,6 +50,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="segmentation: tune the grouping (point) or merging (rgb) on the mean over DATASET/val and the "
         "training dataset's val (repeatable), e.g. the same scenes simulated with --sensor ideal",
     )
+    parser.add_argument(
+        "--train-also",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="DATASET",
+        help="segmentation, rgb: DATASET/train renders the same training scenes with another sensor (simulated "
+        "with the same --scenes and --seed, e.g. --sensor ideal); each training view is drawn from one of the "
+        "renderings at random (repeatable)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.set_defaults(run=run)
 
@@ -77,6 +87,11 @@ def run(args: argparse.Namespace) -> int:
     for other in args.tune_also:
         if not other.is_dir():
             raise ClutterShapeError(f"--tune-also: dataset folder not found: {other}")
+    for other in args.train_also:
+        if not other.is_dir():
+            raise ClutterShapeError(f"--train-also: dataset folder not found: {other}")
+    if args.train_also and (args.task, args.method) != ("segmentation", "rgb"):
+        raise ClutterShapeError("--train-also applies to segmentation with --method rgb only")
     if args.task == "shape":
         if args.tune_also:
             raise ClutterShapeError("--tune-also applies to segmentation only (shape has nothing to tune)")
@@ -123,6 +138,7 @@ def _train_rgb(args: argparse.Namespace) -> int:
         _with_options(ImageTrainConfig(), args),
         progress=not args.quiet,
         tune_also=args.tune_also,
+        train_also=args.train_also,
     )
     final = training["final_val"]
     after = training["resumed_after_epoch"]

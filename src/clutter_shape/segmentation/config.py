@@ -52,6 +52,12 @@ class GroupingConfig:
     """Smaller proposals are dropped."""
     min_kept_fraction: float = 0.5
     """A proposal that loses more than half of its points to better-scored ones is dropped."""
+    semantic_weight: float = 0.25
+    """With a refiner, a proposal's category blends the refiner's probabilities with the mean
+    of the backbone's per-point scores, this weight on the backbone's (geometric mean; 0:
+    the refiner alone). With the model shipped before it (refiner alone), 0.25 raised
+    validation mAP from 45.7 to 48.2 (`data/val`) and from 23.8 to 24.3 (`data_unseen/val`,
+    40 scenes). Tuned per model (``GroupingTuningConfig.semantic_weights``)."""
 
 
 @dataclass(frozen=True)
@@ -61,7 +67,8 @@ class TrainConfig:
     epochs: int = 10
     """A `kinect` cloud holds about 1.7 times the points of an exact one (noise thickens
     surfaces), so an epoch of 300 scenes takes about 3.5 min on 2 CPU cores; with fusing, the
-    refiner and the tuning, the shipped model's 10 took 48 min in all."""
+    refiner and the tuning, the shipped model's 10 took 48 min in all. 9 epochs (43.5 min)
+    lost on the validation scenes (README), so the default stays."""
     stretch_range: tuple[float, float] = (0.8, 1.25)
     """Each training scene is stretched by a factor per axis drawn log-uniformly from this
     range (x and y about the workspace centre, z about the table), with its offsets: the
@@ -91,6 +98,9 @@ class GroupingTuningConfig:
     shift_tolerances: tuple[float, ...] = (0.0075, 0.01, 0.015, 0.02)
     """Metres."""
     min_points: tuple[int, ...] = (30, 60, 100)
+    semantic_weights: tuple[float, ...] = (0.0, 0.25, 0.5)
+    """Tried at the best link radius, shift tolerance and minimum size (the blend changes
+    only names and scores, not the proposals)."""
 
 
 @dataclass(frozen=True)
@@ -127,8 +137,11 @@ class PointSegConfig:
         def tuples(d: dict) -> dict:
             return {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
 
+        grouping = tuples(data["grouping"])
+        # Files written before the blend named proposals by the refiner alone: they keep doing so.
+        grouping.setdefault("semantic_weight", 0.0)
         return cls(
             network=PointNetConfig(**tuples(data["network"])),
-            grouping=GroupingConfig(**tuples(data["grouping"])),
+            grouping=GroupingConfig(**grouping),
             refine=RefineConfig(**tuples(data.get("refine", {}))),
         )

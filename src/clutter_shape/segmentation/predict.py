@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +30,18 @@ class PointOutputs:
     """(n, embedding) float32 features: what the affinity fusion of the RGB branch consumes."""
 
 
+def blend_categories(refined: np.ndarray, semantic: np.ndarray, weight: float) -> np.ndarray:
+    """Per-proposal category probabilities (m, c): the refiner's ``refined`` and the mean of
+    the backbone's per-point scores ``semantic`` blended geometrically, ``weight`` on the
+    backbone's (0: the refiner alone). The two disagree in useful ways: the refiner sees the
+    proposal's whole shape but no colour, the backbone sees colour and the neighbourhood."""
+    if weight <= 0.0:
+        return refined
+    log = (1.0 - weight) * np.log(refined + 1e-6) + weight * np.log(semantic + 1e-6)
+    blended = np.exp(log - log.max(axis=1, keepdims=True))
+    return blended / blended.sum(axis=1, keepdims=True)
+
+
 def instances_from_outputs(
     points: np.ndarray,
     offsets: np.ndarray,
@@ -43,8 +55,11 @@ def instances_from_outputs(
     found = proposals(points, offsets, probabilities, config.grouping)
     if refiner is not None and found:
         members = [m for _, _, m in found]
-        categories, probability, iou = score_proposals(refiner, points, members, config.refine.points, device)
-        found = [(float(p * i), int(c), m) for c, p, i, m in zip(categories, probability, iou, members, strict=True)]
+        refined, iou = score_proposals(refiner, points, members, config.refine.points, device)
+        semantic = np.stack([probabilities[m].mean(axis=0) for m in members])
+        blended = blend_categories(refined, semantic, config.grouping.semantic_weight)
+        best = blended.argmax(axis=1)
+        found = [(float(blended[k, c] * iou[k]), int(c), m) for k, (c, m) in enumerate(zip(best, members, strict=True))]
     return resolve_overlaps(found, len(points), config.grouping)
 
 
@@ -78,6 +93,13 @@ class PointSegmenter:
             offsets=result["offset"].cpu().numpy(),
             embedding=result["embedding"].cpu().numpy(),
         )
+
+    def with_grouping(self, **changes: object) -> PointSegmenter:
+        """The same segmenter (networks shared) with other grouping settings."""
+        other = object.__new__(PointSegmenter)
+        other.__dict__.update(self.__dict__)
+        other.config = replace(self.config, grouping=replace(self.config.grouping, **changes))
+        return other
 
     def instances(self, points: np.ndarray, outputs: PointOutputs) -> InstanceSet:
         return instances_from_outputs(

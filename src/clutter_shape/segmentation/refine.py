@@ -4,7 +4,8 @@ Per-point category scores in a dense pile are noisy, while a whole object is eas
 recognise. A small PointNet looks at each proposal's points in the proposal's own frame
 (centred, metric size kept) and predicts its category and its IoU with the object it
 covers; a proposal's score is p(category) x predicted IoU, so full objects outrank
-fragments and merges of two objects when proposals overlap.
+fragments and merges of two objects when proposals overlap. p(category) may blend in the
+backbone's per-point scores (``GroupingConfig.semantic_weight``, see ``predict``).
 """
 
 from __future__ import annotations
@@ -161,13 +162,12 @@ def train_refiner(
 @torch.no_grad()
 def score_proposals(
     network: ProposalNet, points: np.ndarray, proposals: list[np.ndarray], count: int, device: str
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Category (m,), probability (m,) and predicted IoU (m,) of each proposal (index arrays into points)."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """Category probabilities (m, c) and predicted IoU (m,) of each proposal (index arrays into points)."""
+    num_categories = network.category.out_features
     if not proposals:
-        return np.zeros(0, np.int64), np.zeros(0, np.float32), np.zeros(0, np.float32)
+        return np.zeros((0, num_categories), np.float32), np.zeros(0, np.float32)
     rng = np.random.default_rng(0)
     features = torch.from_numpy(np.stack([proposal_features(points[p], count, rng) for p in proposals])).to(device)
     logits, iou = network(features)
-    probabilities = torch.softmax(logits, dim=1)
-    best = probabilities.max(dim=1)
-    return best.indices.cpu().numpy(), best.values.cpu().numpy(), iou.cpu().numpy()
+    return torch.softmax(logits, dim=1).cpu().numpy(), iou.cpu().numpy()

@@ -142,8 +142,9 @@ def _grouped_ap(
     return segmentation_ap(scenes, CATEGORY_NAMES)
 
 
-def _tuning_key(link: float, shift: float, min_points: int) -> str:
-    return f"link {1000 * link:g} mm, shift {1000 * shift:g} mm, min {min_points} points"
+def _tuning_key(link: float, shift: float, min_points: int, semantic_weight: float | None = None) -> str:
+    key = f"link {1000 * link:g} mm, shift {1000 * shift:g} mm, min {min_points} points"
+    return key if semantic_weight is None else f"{key}, semantic weight {semantic_weight:g}"
 
 
 def tune_grouping(
@@ -154,22 +155,36 @@ def tune_grouping(
     sets: list[list[_Prepared]],
     device: str,
     say,
-) -> tuple[dict, dict]:
+) -> tuple[dict, dict, str]:
     """The link radius, shift tolerance and minimum proposal size of ``grid`` with the best
-    mean mAP (then AP50) over the validation ``sets`` (the network runs once per scene).
-    Returns (the chosen grouping settings, mAP and AP50 of every combination, with the
-    mAP of each set)."""
+    mean mAP (then AP50) over the validation ``sets`` (the network runs once per scene), then
+    (with a refiner) the semantic weight at that grouping. Returns the chosen grouping
+    settings, the mAP and AP50 of every combination tried (with the mAP of each set), and
+    the chosen combination's key in that table."""
     outputs = [validation_outputs(network, items, device) for items in sets]
     results, scores = {}, {}
-    for link, shift, min_points in itertools.product(grid.link_radii, grid.shift_tolerances, grid.min_points):
-        grouping = replace(config.grouping, link_radius=link, shift_tolerance=shift, min_points=min_points)
-        tried = replace(config, grouping=grouping)
+
+    def score(key: str, settings: dict) -> tuple[float, float]:
+        tried = replace(config, grouping=replace(config.grouping, **settings))
         per_set = [_grouped_ap(items, out, tried, refiner, device) for items, out in zip(sets, outputs, strict=True)]
-        key = _tuning_key(link, shift, min_points)
+        results[key], row = tuning_row(key, settings, per_set, say)
+        return row
+
+    for link, shift, min_points in itertools.product(grid.link_radii, grid.shift_tolerances, grid.min_points):
         settings = {"link_radius": link, "shift_tolerance": shift, "min_points": min_points}
-        results[key], scores[(link, shift, min_points)] = tuning_row(key, settings, per_set, say)
-    link, shift, min_points = max(scores, key=lambda chosen: scores[chosen])
-    return {"link_radius": link, "shift_tolerance": shift, "min_points": min_points}, results
+        key = _tuning_key(link, shift, min_points)
+        scores[key] = (score(key, settings), settings)
+    chosen = max(scores, key=lambda key: scores[key][0])
+    best = dict(scores[chosen][1])
+    if refiner is not None and grid.semantic_weights:
+        weighed = {}
+        for weight in grid.semantic_weights:
+            settings = {**best, "semantic_weight": weight}
+            key = _tuning_key(best["link_radius"], best["shift_tolerance"], best["min_points"], weight)
+            weighed[key] = (score(key, settings), settings)
+        chosen = max(weighed, key=lambda key: weighed[key][0])
+        best = dict(weighed[chosen][1])
+    return best, results, chosen
 
 
 def train_point_segmentation(
@@ -209,7 +224,7 @@ def train_point_segmentation(
     trained, tuned = result.trained["backbone"], result.results["grouping tuning"]
     best, grid = tuned["best"], tuned["tuning"]
     config = replace(config, grouping=replace(config.grouping, **best))
-    chosen = grid[_tuning_key(best["link_radius"], best["shift_tolerance"], best["min_points"])]
+    chosen = grid[tuned["chosen"]]
     # The last epoch's validation used the untuned grouping on dataset/val alone; the tuned
     # figures are means over the tuning sets.
     untuned = {f"untuned_{k}": v for k, v in trained.metrics.items()}
@@ -283,11 +298,11 @@ class _PointHooks:
 
     def tune(self, result: Fit) -> dict:
         run, trained = result.run, result.trained["backbone"]
-        run.say("tuning the grouping's link radius, shift tolerance and minimum size on the validation scenes ...")
-        best, tuning = tune_grouping(
+        run.say("tuning the grouping (link, shift, minimum size, then semantic weight) on the validation scenes ...")
+        best, tuning, chosen = tune_grouping(
             trained.network, self.refiner, self.config, self.tuning, self.tune_sets, self.train.device, run.say
         )
-        return {"best": best, "tuning": tuning}
+        return {"best": best, "tuning": tuning, "chosen": chosen}
 
     def summary(self, record: dict) -> str:
         return (

@@ -47,8 +47,10 @@ class ImageNetConfig:
 class ImageTrainConfig:
     """Training of the 2D network (``clutter-shape train segmentation --method rgb``)."""
 
-    epochs: int = 20
-    """The 2D mask AP of validation views still rose at 8 epochs; 20 take about 35 min on 2 CPU cores."""
+    epochs: int = 14
+    """The 2D mask AP of validation views still rose at 8 epochs. The shipped model trained 14
+    on two renderings of the training scenes (`--train-also`): 30.5 min on 2 CPU cores; the
+    one before it trained 20 on one rendering."""
     batch_size: int = 8
     learning_rate: float = 3e-3
     weight_decay: float = 1e-4

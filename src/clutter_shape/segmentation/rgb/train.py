@@ -12,7 +12,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from clutter_shape.dataset import layout
 from clutter_shape.dataset.reader import load_scene
+from clutter_shape.errors import ClutterShapeError
 from clutter_shape.evaluation.mask_ap import view_instances
 from clutter_shape.evaluation.segmentation_ap import SceneInstances, SegmentationAPConfig, segmentation_ap
 from clutter_shape.objects.categories import CATEGORY_NAMES
@@ -136,18 +138,31 @@ def train_rgb_segmentation(
     config: RGBSegConfig | None = None,
     progress: bool = True,
     tune_also: list[Path] | tuple[Path, ...] = (),
+    train_also: list[Path] | tuple[Path, ...] = (),
 ) -> dict:
     """Train on the views of ``dataset/train`` (2D mask AP of ``dataset/val`` after every
     epoch), tune the merging on the validation scenes (the mean over ``dataset/val`` and the
     val split of every ``tune_also`` dataset), write ``out``; checkpoints and resume as the
-    training engine does them (docs/training.md)."""
+    training engine does them (docs/training.md). Each ``train_also`` dataset holds the same
+    training scenes seen by another sensor; every training view is then drawn from one of
+    the renderings at random, so the network meets both sensors' depth."""
     train, config = train or ImageTrainConfig(), config or RGBSegConfig()
     run = Run.open(dataset, out, train, progress, tune_also)
     # Only what shapes the weights: merging and decoding settings may change without retraining.
     run.settings["network"] = asdict(config.network)
-    run.say(f"reading the views of {len(run.train_dirs)} training and {len(run.val_dirs)} validation scenes ...")
+    renderings = [same_scenes(Path(other), run.train_dirs) for other in train_also]
+    extra = [Path(other).name for other in train_also]
+    if extra:  # absent otherwise, so checkpoints written before the option still resume
+        run.settings["train_also"] = extra
+    run.say(
+        f"reading the views of {len(run.train_dirs)} training scenes ({1 + len(renderings)} rendering(s)) and "
+        f"{len(run.val_dirs)} validation scenes ..."
+    )
     hooks = _RGBHooks(
-        train, config, *(load_view_images(d, config.network, progress) for d in (run.train_dirs, run.val_dirs))
+        train,
+        config,
+        *(load_view_images(d, config.network, progress) for d in (run.train_dirs, run.val_dirs)),
+        [load_view_images(dirs, config.network, progress) for dirs in renderings],
     )
     result = fit(
         run,
@@ -162,16 +177,48 @@ def train_rgb_segmentation(
     rule = "any category" if best["across_categories"] else "one category"
     chosen = f"erosion {best['erosion']}, {rule}, h {best['chamfer_threshold']:g}"
     final = {**(trained.history[-1] if trained.history else {}), **tuning[chosen]}
-    training = result.record("network", train_views=len(hooks.views), merge_tuning=tuning, **best, final_val=final)
+    training = result.record(
+        "network",
+        train_views=len(hooks.views),
+        train_also=extra,
+        merge_tuning=tuning,
+        **best,
+        final_val=final,
+    )
     save_rgb_model(out, trained.network, config, training)
     return training
+
+
+def same_scenes(other: Path, train_dirs: list[Path]) -> list[Path]:
+    """The scene folders of ``other/train`` that render ``train_dirs`` again (same names, same
+    objects and poses: byte-identical ``scene_gt.json``); anything else is a one-line error."""
+    dirs = [other / "train" / d.name for d in train_dirs]
+    for mine, theirs in zip(train_dirs, dirs, strict=True):
+        if not (theirs / layout.SCENE_GT).is_file():
+            raise ClutterShapeError(
+                f"--train-also: {theirs} not found: simulate the same scenes (same --scenes and --seed) into {other}"
+            )
+        if (theirs / layout.SCENE_GT).read_bytes() != (mine / layout.SCENE_GT).read_bytes():
+            raise ClutterShapeError(
+                f"--train-also: {theirs} holds another scene than {mine} (simulate it with the same --seed)"
+            )
+    return dirs
 
 
 class _RGBHooks:
     """The 2D network's hooks for the training engine, and the merge tuning after it."""
 
-    def __init__(self, train: ImageTrainConfig, config: RGBSegConfig, views: list[ViewImage], val: list[ViewImage]):
+    def __init__(
+        self,
+        train: ImageTrainConfig,
+        config: RGBSegConfig,
+        views: list[ViewImage],
+        val: list[ViewImage],
+        renderings: list[list[ViewImage]] | None = None,
+    ):
         self.train, self.config, self.views, self.val_views = train, config, views, val
+        self.renderings = [views, *(renderings or [])]
+        """Every rendering of the training views, index-aligned (scene by scene, view by view)."""
 
     def examples(self) -> int:
         return len(self.views)
@@ -181,7 +228,8 @@ class _RGBHooks:
 
     def loss(self, network: ImageInstanceNet, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
         train = self.train
-        chosen = [augment(self.views[i], batch.rng, train) for i in batch.indices]
+        pick = batch.rng.integers(len(self.renderings), size=len(batch.indices))
+        chosen = [augment(self.renderings[k][i], batch.rng, train) for k, i in zip(pick, batch.indices, strict=True)]
         targets = build_targets(chosen, len(CATEGORY_NAMES), train.min_pixels)
         outputs = network(network_input(chosen, self.config.network).to(train.device))
         loss = losses(outputs, targets, train.mask_weight, train.size_weight)
