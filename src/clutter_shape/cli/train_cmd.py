@@ -84,12 +84,10 @@ def run(args: argparse.Namespace) -> int:
         raise ClutterShapeError(f"--seed must be 0 or more, got {args.seed}")
     if not args.dataset.is_dir():
         raise ClutterShapeError(f"dataset folder not found: {args.dataset}")
-    for other in args.tune_also:
-        if not other.is_dir():
-            raise ClutterShapeError(f"--tune-also: dataset folder not found: {other}")
-    for other in args.train_also:
-        if not other.is_dir():
-            raise ClutterShapeError(f"--train-also: dataset folder not found: {other}")
+    for option, others in (("--tune-also", args.tune_also), ("--train-also", args.train_also)):
+        for other in others:
+            if not other.is_dir():
+                raise ClutterShapeError(f"{option}: dataset folder not found: {other}")
     if args.train_also and (args.task, args.method) != ("segmentation", "rgb"):
         raise ClutterShapeError("--train-also applies to segmentation with --method rgb only")
     if args.task == "shape":

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -96,8 +97,7 @@ class PointSegmenter:
 
     def with_grouping(self, **changes: object) -> PointSegmenter:
         """The same segmenter (networks shared) with other grouping settings."""
-        other = object.__new__(PointSegmenter)
-        other.__dict__.update(self.__dict__)
+        other = copy.copy(self)
         other.config = replace(self.config, grouping=replace(self.config.grouping, **changes))
         return other
 
