@@ -71,3 +71,19 @@ def test_small_and_empty_inputs():
     assert len(found.category) == 0 and np.all(found.instance == -1)
     empty = group_instances(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 4)))
     assert empty.instance.shape == (0,) and len(empty.score) == 0
+
+
+def test_more_scales_add_the_proposals_of_each_setting():
+    """Touching patches: a loose shift tolerance merges them, a tight one cuts them; with both
+    scales every proposal of either setting is offered (the refiner's score then decides)."""
+    rng = np.random.default_rng(4)
+    points, offsets, n = two_patches(rng, gap=0.004)
+    offsets[:n] *= 0.2  # patch one points only a little towards its centre
+    offsets[n:] *= 0.2
+    probabilities = np.ones((len(points), 1))
+    tight, loose = GroupingConfig(shift_tolerance=0.005), GroupingConfig(shift_tolerance=0.2)
+    both = GroupingConfig(shift_tolerance=0.005, more_scales=((loose.link_radius, 0.2),))
+    alone = [sorted(len(m) for _, _, m in proposals(points, offsets, probabilities, c)) for c in (tight, loose)]
+    assert set(alone[0]) == {n} and set(alone[1]) == {2 * n}  # per category and class-agnostic
+    union = sorted(len(m) for _, _, m in proposals(points, offsets, probabilities, both))
+    assert union == sorted(alone[0] + alone[1])

@@ -144,10 +144,11 @@ def test_training_runs_validates_and_resumes(tiny_dataset, tmp_path):
     assert model.config.network == SMALL.network and model.config.refine == SMALL.refine
     assert model.training["train_scenes"] == 2 and model.refiner is not None
     # The grouping is the best of the grid on the validation scene, and ships in the model.
-    # Then the semantic weight is tried at that grouping.
+    # Then other scales of the grid are tried with it, then the semantic weight.
     tried = model.training["grouping_tuning"]
     rank = lambda r: (r["mAP"], r["AP50"])  # noqa: E731
-    grouping_rows = [r for r in tried.values() if "semantic_weight" not in r]
+    grouping_rows = [r for r in tried.values() if "semantic_weight" not in r and "more_scales" not in r]
+    scale_rows = [r for r in tried.values() if "semantic_weight" not in r and "more_scales" in r]
     weight_rows = [r for r in tried.values() if "semantic_weight" in r]
     assert len(grouping_rows) == 4 and [r["semantic_weight"] for r in weight_rows] == [0.0, 0.25, 0.5]
     best = max(grouping_rows, key=rank)
@@ -156,8 +157,17 @@ def test_training_runs_validates_and_resumes(tiny_dataset, tmp_path):
         (r["link_radius"], r["shift_tolerance"], r["min_points"])
         == (chosen.link_radius, chosen.shift_tolerance, chosen.min_points)
         == (best["link_radius"], best["shift_tolerance"], best["min_points"])
-        for r in weight_rows
+        for r in weight_rows + scale_rows
     )
+    # The first round tries each of the three other (link, shift) pairs as a second scale;
+    # the best union is kept only when it beats the single setting by the minimum gain.
+    pairs = {(link, shift) for link in (0.005, 0.007) for shift in (0.01, 0.02)}
+    first_round = [r for r in scale_rows if len(r["more_scales"]) == 1]
+    assert {tuple(r["more_scales"][0]) for r in first_round} == pairs - {(chosen.link_radius, chosen.shift_tolerance)}
+    winner = max(first_round, key=rank)
+    gained = winner["mAP"] >= best["mAP"] + GroupingTuningConfig().min_scale_gain
+    assert (chosen.more_scales[:1] == (tuple(winner["more_scales"][0]),)) if gained else chosen.more_scales == ()
+    assert all(tuple(map(tuple, r.get("more_scales", ()))) == chosen.more_scales for r in weight_rows)
     weighed = max(weight_rows, key=rank)
     assert chosen.semantic_weight == weighed["semantic_weight"]
     assert model.training["final_val"]["mAP"] == weighed["mAP"]
@@ -178,6 +188,32 @@ def test_training_runs_validates_and_resumes(tiny_dataset, tmp_path):
         len(r["mAP_per_set"]) == 2 and r["mAP_per_set"][0] == r["mAP_per_set"][1]
         for r in twice["grouping_tuning"].values()
     )
+    # More objects for the refiner (here the same scenes again) retrain the refiner alone.
+    refiner_before = load_model(tmp_path / "a.pt").refiner.state_dict()
+    more = train_point_segmentation(
+        tiny_dataset, tmp_path / "a.pt", config, SMALL, progress=False, tuning=grid, refine_also=[tiny_dataset]
+    )
+    assert more["history"] == first["history"] and more["refine_also"] == [{"dataset": "data", "scenes": 2}]
+    assert first["refine_also"] == []
+    refiner_after = load_model(tmp_path / "a.pt").refiner.state_dict()
+    assert any(not torch.allclose(refiner_before[k].float(), refiner_after[k].float()) for k in refiner_before)
+
+
+def test_refine_also_is_checked(capsys, tiny_dataset, tmp_path):
+    out = tmp_path / "c.pt"
+    args = ["train", "segmentation", str(tiny_dataset), "--out", str(out), "--refine-also"]
+    for extra, message in (
+        ([str(tmp_path / "missing")], "--refine-also: dataset folder not found"),
+        ([str(tiny_dataset), "--method", "rgb"], "--method point only"),
+    ):
+        code = main([*args, *extra])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and len(err) == 1 and message in err[0] and not out.exists()
+    empty = tmp_path / "empty"
+    (empty / "val").mkdir(parents=True)
+    code = main([*args, str(empty), "--epochs", "1"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "train" in err[0] and not out.exists()
 
 
 def test_the_shipped_model_loads_and_segments(ten_object_scene):
@@ -311,6 +347,17 @@ def test_model_files_from_before_the_blend_keep_the_refiner_alone():
     assert PointSegConfig.from_json(data).grouping.semantic_weight == 0.0
 
 
+def test_more_scales_survive_the_model_file_and_older_files_have_none():
+    from dataclasses import replace
+
+    config = PointSegConfig()
+    config = replace(config, grouping=replace(config.grouping, more_scales=((0.004, 0.01), (0.004, 0.015))))
+    data = json.loads(json.dumps(config.to_json()))  # as stored: lists
+    assert PointSegConfig.from_json(data) == config
+    del data["grouping"]["more_scales"]
+    assert PointSegConfig.from_json(data).grouping.more_scales == ()
+
+
 def test_the_semantic_weight_renames_and_rescores_proposals(ten_object_scene):
     from clutter_shape.segmentation.predict import PointSegmenter
 
@@ -329,10 +376,26 @@ def test_the_semantic_weight_renames_and_rescores_proposals(ten_object_scene):
     [
         (["--method", "rgb", "--semantic-weight", "0.5"], "belongs to --method point"),
         (["--method", "point", "--semantic-weight", "1.5"], "must lie in 0..1"),
+        (["--method", "rgb", "--scales", "5/10"], "belongs to --method point"),
+        (["--method", "point", "--scales", "5"], "LINK/SHIFT pairs"),
+        (["--method", "point", "--scales", "5/x,4/20"], "LINK/SHIFT pairs"),
+        (["--method", "point", "--scales", "5/0"], "LINK/SHIFT pairs"),
     ],
 )
-def test_impossible_semantic_weight_is_a_one_line_error(capsys, ten_object_scene, tmp_path, extra, fragment):
+def test_impossible_point_options_are_one_line_errors(capsys, ten_object_scene, tmp_path, extra, fragment):
     code = main(["segment", str(ten_object_scene), "--out", str(tmp_path / "p"), *extra])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and fragment in err[0]
     assert not (tmp_path / "p").exists()
+
+
+def test_scales_override_the_models_grouping(ten_object_scene, tmp_path):
+    from clutter_shape.segmentation.predict import PointSegmenter
+
+    code = main(["segment", str(ten_object_scene), "--method", "point", "--scales", "5/7.5", "--out", str(tmp_path)])
+    assert code == 0
+    single = PointSegmenter().with_grouping(link_radius=0.005, shift_tolerance=0.0075, more_scales=())
+    expected = single.segment(fuse_scene(load_scene(ten_object_scene), with_labels=False))
+    written = load_segmentation(tmp_path)
+    assert np.array_equal(written.instance, expected.instance)
+    assert np.allclose(written.instance_score, expected.instance_score)

@@ -44,8 +44,25 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="point: weight of the backbone's per-point scores against the refiner's in each instance's "
         "category, 0..1 (default: the model's, tuned on validation)",
     )
+    parser.add_argument(
+        "--scales",
+        metavar="LINK/SHIFT,...",
+        help="point: the grouping's link radius and shift tolerance in mm, e.g. 5/10 or 5/10,4/20,5/7.5 (the first "
+        "pair, then more scales whose proposals join it; default: the model's, tuned on validation)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(run=run)
+
+
+def _scales(text: str) -> tuple[tuple[float, float], ...]:
+    """``5/10,4/20`` -> ((0.005, 0.01), (0.004, 0.02)): (link radius, shift tolerance) pairs in metres."""
+    try:
+        pairs = tuple(tuple(float(v) / 1000 for v in pair.split("/", 1)) for pair in text.split(","))
+    except ValueError:
+        pairs = ()
+    if not pairs or any(len(pair) != 2 or min(pair) <= 0 for pair in pairs):
+        raise ClutterShapeError(f"--scales: expected LINK/SHIFT pairs in mm, such as 5/10,4/20, not {text!r}")
+    return pairs
 
 
 def _segmenter(args: argparse.Namespace) -> Callable[[SceneData, FusedCloud, Path], Segmentation]:
@@ -71,6 +88,9 @@ def _segmenter(args: argparse.Namespace) -> Callable[[SceneData, FusedCloud, Pat
     point = PointSegmenter(args.model, args.device)
     if args.semantic_weight is not None:
         point = point.with_grouping(semantic_weight=args.semantic_weight)
+    if args.scales is not None:
+        (link, shift), *more = _scales(args.scales)
+        point = point.with_grouping(link_radius=link, shift_tolerance=shift, more_scales=tuple(more))
     return lambda scene, cloud, pred_dir: point.segment(cloud)
 
 
@@ -79,6 +99,10 @@ def run(args: argparse.Namespace) -> int:
         raise ClutterShapeError("--merge-categories belongs to --method rgb")
     if args.semantic_weight is not None and args.method != "point":
         raise ClutterShapeError("--semantic-weight belongs to --method point")
+    if args.scales is not None and args.method != "point":
+        raise ClutterShapeError("--scales belongs to --method point")
+    if args.scales is not None:
+        _scales(args.scales)  # checked before anything is written
     if args.semantic_weight is not None and not 0.0 <= args.semantic_weight <= 1.0:
         raise ClutterShapeError(f"--semantic-weight must lie in 0..1, not {args.semantic_weight:g}")
     if (args.scene / layout.SCENE_CAMERA).is_file():

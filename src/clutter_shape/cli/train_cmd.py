@@ -60,6 +60,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "with the same --scenes and --seed, e.g. --sensor ideal); each training view is drawn from one of the "
         "renderings at random (repeatable)",
     )
+    parser.add_argument(
+        "--refine-also",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="DATASET",
+        help="segmentation, point: the proposal refiner also learns from the objects of DATASET/train (other "
+        "scenes, e.g. more instances: docs/training.md); the backbone trains on the training dataset alone "
+        "(repeatable)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.set_defaults(run=run)
 
@@ -76,6 +86,11 @@ def _with_options(config: Config, args: argparse.Namespace) -> Config:
     return replace(config, **{k: v for k, v in given.items() if v is not None})
 
 
+def _tuned(args: argparse.Namespace) -> dict:
+    """The keyword arguments both segmentation trainers take from the command line."""
+    return {"progress": not args.quiet, "tune_also": args.tune_also}
+
+
 def run(args: argparse.Namespace) -> int:
     for name in ("epochs", "scenes", "val_scenes"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
@@ -84,29 +99,30 @@ def run(args: argparse.Namespace) -> int:
         raise ClutterShapeError(f"--seed must be 0 or more, got {args.seed}")
     if not args.dataset.is_dir():
         raise ClutterShapeError(f"dataset folder not found: {args.dataset}")
-    for option, others in (("--tune-also", args.tune_also), ("--train-also", args.train_also)):
+    extras = (("--tune-also", args.tune_also), ("--train-also", args.train_also), ("--refine-also", args.refine_also))
+    for option, others in extras:
         for other in others:
             if not other.is_dir():
                 raise ClutterShapeError(f"{option}: dataset folder not found: {other}")
     if args.train_also and (args.task, args.method) != ("segmentation", "rgb"):
         raise ClutterShapeError("--train-also applies to segmentation with --method rgb only")
+    if args.refine_also and (args.task, args.method) != ("segmentation", "point"):
+        raise ClutterShapeError("--refine-also applies to segmentation with --method point only")
     if args.task == "shape":
         if args.tune_also:
             raise ClutterShapeError("--tune-also applies to segmentation only (shape has nothing to tune)")
         return _train_shape(args)
     if args.method == "rgb":
         return _train_rgb(args)
-    from clutter_shape.segmentation.train import train_point_segmentation
+    from clutter_shape.segmentation.train import grouping_name, train_point_segmentation
 
-    training = train_point_segmentation(
-        args.dataset, args.out, _with_options(TrainConfig(), args), progress=not args.quiet, tune_also=args.tune_also
-    )
+    config = _with_options(TrainConfig(), args)
+    training = train_point_segmentation(args.dataset, args.out, config, refine_also=args.refine_also, **_tuned(args))
     final, grouping = training["final_val"], training["grouping"]
     print(
         f"{args.out}: {training['train_scenes']} scenes, {len(training['history'])} epochs in "
         f"{training['seconds'] / 60:.1f} min; val mAP {100 * final['mAP']:.1f}, AP50 {100 * final['AP50']:.1f} "
-        f"with grouping link {1000 * grouping['link_radius']:g} mm, shift {1000 * grouping['shift_tolerance']:g} mm, "
-        f"min {grouping['min_points']} points"
+        f"with grouping {grouping_name(grouping)}"
     )
     return 0
 
@@ -130,14 +146,8 @@ def _train_shape(args: argparse.Namespace) -> int:
 def _train_rgb(args: argparse.Namespace) -> int:
     from clutter_shape.segmentation.rgb.train import train_rgb_segmentation
 
-    training = train_rgb_segmentation(
-        args.dataset,
-        args.out,
-        _with_options(ImageTrainConfig(), args),
-        progress=not args.quiet,
-        tune_also=args.tune_also,
-        train_also=args.train_also,
-    )
+    config = _with_options(ImageTrainConfig(), args)
+    training = train_rgb_segmentation(args.dataset, args.out, config, train_also=args.train_also, **_tuned(args))
     final = training["final_val"]
     after = training["resumed_after_epoch"]
     resumed = f" (this run resumed after epoch {after})" if after else ""

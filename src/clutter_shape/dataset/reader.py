@@ -274,9 +274,15 @@ def train_val_scenes(dataset: Path, max_train: int, max_val: int) -> tuple[list[
     return train_dirs, val_dirs
 
 
+def some_scenes(dataset: Path, split: str, limit: int) -> list[Path]:
+    """The first ``limit`` scenes of ``dataset/split``, at least one (a dataset that only
+    validates, or only adds training scenes, needs no other split)."""
+    dirs = _split_scenes(dataset, split, limit)
+    if not dirs:
+        raise ClutterShapeError(f"{dataset / split}: no scenes")
+    return dirs
+
+
 def val_scenes(dataset: Path, max_val: int) -> list[Path]:
     """The first scenes of ``dataset/val`` (a dataset that only validates needs no train split)."""
-    dirs = _split_scenes(dataset, "val", max_val)
-    if not dirs:
-        raise ClutterShapeError(f"{dataset / 'val'}: no scenes")
-    return dirs
+    return some_scenes(dataset, "val", max_val)

@@ -52,12 +52,19 @@ class GroupingConfig:
     """Smaller proposals are dropped."""
     min_kept_fraction: float = 0.5
     """A proposal that loses more than half of its points to better-scored ones is dropped."""
+    more_scales: tuple[tuple[float, float], ...] = ()
+    """Further (link radius, shift tolerance) pairs, metres, grouped as well: their proposals
+    join those of ``link_radius`` / ``shift_tolerance`` and the best-scored proposals keep
+    their points. With the refiner's predicted IoU in the score, tight and loose groupings
+    complement each other: no single setting suits both a stack of touching boxes and a
+    noisy bowl. Chosen by the tuning (``GroupingTuningConfig.max_scales``)."""
     semantic_weight: float = 0.25
     """With a refiner, a proposal's category blends the refiner's probabilities with the mean
     of the backbone's per-point scores, this weight on the backbone's (geometric mean; 0:
     the refiner alone). With the model shipped before it (refiner alone), 0.25 raised
     validation mAP from 45.7 to 48.2 (`data/val`) and from 23.8 to 24.3 (`data_unseen/val`,
-    40 scenes). Tuned per model (``GroupingTuningConfig.semantic_weights``)."""
+    40 scenes). Tuned per model (``GroupingTuningConfig.semantic_weights``): the shipped
+    model, whose refiner learnt from twice the objects, chose 0."""
 
 
 @dataclass(frozen=True)
@@ -98,9 +105,16 @@ class GroupingTuningConfig:
     shift_tolerances: tuple[float, ...] = (0.0075, 0.01, 0.015, 0.02)
     """Metres."""
     min_points: tuple[int, ...] = (30, 60, 100)
+    max_scales: int = 3
+    """With a refiner, up to this many (link radius, shift tolerance) settings of the grid are
+    combined (``GroupingConfig.more_scales``): after the best single setting, the one that
+    raises the mean mAP most is added, from the ``scale_candidates`` best-scoring others, for
+    as long as it gains at least ``min_scale_gain``. 1 keeps a single setting."""
+    scale_candidates: int = 8
+    min_scale_gain: float = 0.002
     semantic_weights: tuple[float, ...] = (0.0, 0.25, 0.5)
-    """Tried at the best link radius, shift tolerance and minimum size (the blend changes
-    only names and scores, not the proposals)."""
+    """Tried at the chosen grouping (the blend changes only names and scores, not the
+    proposals)."""
 
 
 @dataclass(frozen=True)
@@ -138,6 +152,7 @@ class PointSegConfig:
             return {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
 
         grouping = tuples(data["grouping"])
+        grouping["more_scales"] = tuple(tuple(pair) for pair in grouping.get("more_scales", ()))
         # Files written before the blend named proposals by the refiner alone: they keep doing so.
         grouping.setdefault("semantic_weight", 0.0)
         return cls(

@@ -9,7 +9,7 @@ overlap; the best-scored proposal keeps the contested points.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.sparse import coo_matrix
@@ -64,18 +64,21 @@ def proposals(
     Per category, the points scoring above ``score_threshold`` are grouped (soft
     assignment); with ``class_agnostic`` all points are grouped once more, named by their
     most likely category. A proposal's score is the mean probability of its category.
+    Every (link radius, shift tolerance) of ``more_scales`` groups the same way again.
     """
     points = np.asarray(points, dtype=np.float64)
     shifted = points + offsets
     found = []
-    for category in range(probabilities.shape[1]):
-        members = np.flatnonzero(probabilities[:, category] > config.score_threshold)
-        for chosen in surface_components(points, shifted, members, config):
-            found.append((float(probabilities[chosen, category].mean()), category, chosen))
-    if config.class_agnostic:
-        for chosen in surface_components(points, shifted, np.arange(len(points)), config):
-            mean = probabilities[chosen].mean(axis=0)
-            found.append((float(mean.max()), int(mean.argmax()), chosen))
+    for link, shift in [(config.link_radius, config.shift_tolerance), *config.more_scales]:
+        scale = replace(config, link_radius=link, shift_tolerance=shift)
+        for category in range(probabilities.shape[1]):
+            members = np.flatnonzero(probabilities[:, category] > config.score_threshold)
+            for chosen in surface_components(points, shifted, members, scale):
+                found.append((float(probabilities[chosen, category].mean()), category, chosen))
+        if config.class_agnostic:
+            for chosen in surface_components(points, shifted, np.arange(len(points)), scale):
+                mean = probabilities[chosen].mean(axis=0)
+                found.append((float(mean.max()), int(mean.argmax()), chosen))
     return found
 
 

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
+from clutter_shape.dataset.reader import some_scenes
 from clutter_shape.evaluation.segmentation_ap import SceneInstances, segmentation_ap
 from clutter_shape.geometry.transforms import MIRROR_X, rotation_z
 from clutter_shape.objects.categories import CATEGORY_NAMES
@@ -142,9 +143,15 @@ def _grouped_ap(
     return segmentation_ap(scenes, CATEGORY_NAMES)
 
 
-def _tuning_key(link: float, shift: float, min_points: int, semantic_weight: float | None = None) -> str:
-    key = f"link {1000 * link:g} mm, shift {1000 * shift:g} mm, min {min_points} points"
-    return key if semantic_weight is None else f"{key}, semantic weight {semantic_weight:g}"
+def grouping_name(settings: dict) -> str:
+    """A tuning table row's name: its grouping, the extra scales (link / shift), the weight."""
+    key = (
+        f"link {1000 * settings['link_radius']:g} mm, shift {1000 * settings['shift_tolerance']:g} mm, "
+        f"min {settings['min_points']} points"
+    )
+    key += "".join(f" + {1000 * link:g}/{1000 * shift:g} mm" for link, shift in settings.get("more_scales", ()))
+    weight = settings.get("semantic_weight")
+    return key if weight is None else f"{key}, semantic weight {weight:g}"
 
 
 def tune_grouping(
@@ -158,33 +165,50 @@ def tune_grouping(
 ) -> tuple[dict, dict, str]:
     """The link radius, shift tolerance and minimum proposal size of ``grid`` with the best
     mean mAP (then AP50) over the validation ``sets`` (the network runs once per scene), then
-    (with a refiner) the semantic weight at that grouping. Returns the chosen grouping
-    settings, the mAP and AP50 of every combination tried (with the mAP of each set), and
-    the chosen combination's key in that table."""
+    (with a refiner) more scales added to it greedily and the semantic weight at that
+    grouping. Returns the chosen grouping settings, the mAP and AP50 of every combination
+    tried (with the mAP of each set), and the chosen combination's key in that table."""
     outputs = [validation_outputs(network, items, device) for items in sets]
-    results, scores = {}, {}
+    results = {}
 
-    def score(key: str, settings: dict) -> tuple[float, float]:
+    def score(settings: dict) -> tuple[tuple[float, float], dict]:
         tried = replace(config, grouping=replace(config.grouping, **settings))
         per_set = [_grouped_ap(items, out, tried, refiner, device) for items, out in zip(sets, outputs, strict=True)]
+        key = grouping_name(settings)
         results[key], row = tuning_row(key, settings, per_set, say)
-        return row
+        return row, settings
 
-    for link, shift, min_points in itertools.product(grid.link_radii, grid.shift_tolerances, grid.min_points):
-        settings = {"link_radius": link, "shift_tolerance": shift, "min_points": min_points}
-        key = _tuning_key(link, shift, min_points)
-        scores[key] = (score(key, settings), settings)
-    chosen = max(scores, key=lambda key: scores[key][0])
-    best = dict(scores[chosen][1])
+    product = itertools.product(grid.link_radii, grid.shift_tolerances, grid.min_points)
+    singles = [score({"link_radius": link, "shift_tolerance": shift, "min_points": n}) for link, shift, n in product]
+    best = max(singles, key=lambda row: row[0])
+    if refiner is not None and grid.max_scales > 1:
+        best = _add_scales(best, singles, grid, score)
     if refiner is not None and grid.semantic_weights:
-        weighed = {}
-        for weight in grid.semantic_weights:
-            settings = {**best, "semantic_weight": weight}
-            key = _tuning_key(best["link_radius"], best["shift_tolerance"], best["min_points"], weight)
-            weighed[key] = (score(key, settings), settings)
-        chosen = max(weighed, key=lambda key: weighed[key][0])
-        best = dict(weighed[chosen][1])
-    return best, results, chosen
+        best = max((score({**best[1], "semantic_weight": w}) for w in grid.semantic_weights), key=lambda row: row[0])
+    return dict(best[1]), results, grouping_name(best[1])
+
+
+def _add_scales(best: tuple, singles: list[tuple], grid: GroupingTuningConfig, score) -> tuple:
+    """Greedy forward selection of ``GroupingConfig.more_scales``: candidates are the best
+    ``grid.scale_candidates`` other (link, shift) pairs at the chosen minimum size; each round
+    adds the one whose union scores best, while it gains ``grid.min_scale_gain`` mean mAP."""
+
+    def pair(settings: dict) -> tuple[float, float]:
+        return settings["link_radius"], settings["shift_tolerance"]
+
+    same_size = [row for row in singles if row[1]["min_points"] == best[1]["min_points"]]
+    ranked = sorted((row for row in same_size if pair(row[1]) != pair(best[1])), key=lambda row: row[0], reverse=True)
+    candidates = [pair(row[1]) for row in ranked[: grid.scale_candidates]]
+    while len(best[1].get("more_scales", ())) + 1 < grid.max_scales:
+        chosen = best[1].get("more_scales", ())
+        tried = [score({**best[1], "more_scales": (*chosen, extra)}) for extra in candidates if extra not in chosen]
+        if not tried:
+            break
+        better = max(tried, key=lambda row: row[0])
+        if better[0][0] < best[0][0] + grid.min_scale_gain:
+            break
+        best = better
+    return best
 
 
 def train_point_segmentation(
@@ -195,16 +219,25 @@ def train_point_segmentation(
     progress: bool = True,
     tuning: GroupingTuningConfig | None = None,
     tune_also: list[Path] | tuple[Path, ...] = (),
+    refine_also: list[Path] | tuple[Path, ...] = (),
 ) -> dict:
     """Train the refiner, then the backbone on ``dataset/train`` (mAP on ``dataset/val``
     after every epoch), tune the grouping on the validation scenes, and write the model to
     ``out``; checkpoints and resume as the training engine does them (docs/training.md).
     The grouping is tuned on the mean over ``dataset/val`` and the val split of every
-    ``tune_also`` dataset."""
+    ``tune_also`` dataset. The refiner also learns from the ground-truth instances of every
+    ``refine_also`` dataset's train split: it classifies whole objects, so more instance
+    shapes widen what it recognises at a few seconds per scene, while the backbone's epochs
+    would cost minutes per extra scene."""
     train, config, tuning = train or TrainConfig(), config or PointSegConfig(), tuning or GroupingTuningConfig()
     run = Run.open(dataset, out, train, progress, tune_also)
     run.settings["config"] = config.to_json()
     run.same_run = _same_run
+    refine_dirs = [some_scenes(Path(other), "train", train.max_train_scenes) for other in refine_also]
+    refine_settings = asdict(config.refine)
+    extra = [{"dataset": Path(other).name, "scenes": len(d)} for other, d in zip(refine_also, refine_dirs, strict=True)]
+    if extra:  # absent otherwise, so the refiner of a checkpoint written before the option is kept
+        refine_settings["refine_also"] = extra
     run.say(f"fusing {sum(len(d) for d in run.tune_dirs)} validation scenes ...")
     tune_sets = [[_Prepared(s, config) for s in load_samples(dirs)] for dirs in run.tune_dirs]
 
@@ -213,10 +246,11 @@ def train_point_segmentation(
         return [_Prepared(s, config) for s in load_samples(run.train_dirs)]
 
     hooks = _PointHooks(train, config, tuning, load_training, len(run.train_dirs), tune_sets)
+    hooks.refine_dirs = [d for dirs in refine_dirs for d in dirs]
     result = fit(
         run,
         [
-            Once("refiner", hooks.train_refiner, hooks.restore_refiner, settings=asdict(config.refine)),
+            Once("refiner", hooks.train_refiner, hooks.restore_refiner, settings=refine_settings),
             Epochs("backbone", hooks, train.epochs, train.scenes_per_step, train.learning_rate, train.weight_decay),
             Once("grouping tuning", hooks.tune),
         ],
@@ -229,7 +263,7 @@ def train_point_segmentation(
     # figures are means over the tuning sets.
     untuned = {f"untuned_{k}": v for k, v in trained.metrics.items()}
     final = {"mAP": chosen["mAP"], "AP50": chosen["AP50"], "mAP_per_set": chosen["mAP_per_set"], **untuned}
-    training = result.record("backbone", final_val=final, grouping_tuning=grid, grouping=best)
+    training = result.record("backbone", final_val=final, grouping_tuning=grid, grouping=best, refine_also=extra)
     save_model(out, trained.network, config, training, hooks.refiner)
     return training
 
@@ -252,6 +286,8 @@ class _PointHooks:
         self._load_training, self._items, self.training_scenes = load_training, None, training_scenes
         self.tune_sets, self.val_items = tune_sets, tune_sets[0]
         self.refiner: ProposalNet | None = None
+        self.refine_dirs: list[Path] = []
+        """Scenes whose ground-truth instances the refiner learns from besides the training scenes."""
 
     @property
     def items(self) -> list[_Prepared]:
@@ -264,6 +300,9 @@ class _PointHooks:
     def train_refiner(self, result: Fit) -> dict:
         refine = self.config.refine
         samples = [item.sample for item in self.items]
+        if self.refine_dirs:
+            result.run.say(f"fusing {len(self.refine_dirs)} more scenes for the refiner ...")
+            samples += load_samples(self.refine_dirs)
         examples = ProposalExamples(samples, self.config.grouping.min_points, refine.scale_range)
         result.run.say(f"training the proposal refiner on {len(examples)} instances ...")
         self.refiner = train_refiner(examples, len(CATEGORY_NAMES), refine, self.train.device, result.run.say)
@@ -298,7 +337,10 @@ class _PointHooks:
 
     def tune(self, result: Fit) -> dict:
         run, trained = result.run, result.trained["backbone"]
-        run.say("tuning the grouping (link, shift, minimum size, then semantic weight) on the validation scenes ...")
+        run.say(
+            "tuning the grouping (link, shift, minimum size, then more scales and the semantic weight) "
+            "on the validation scenes ..."
+        )
         best, tuning, chosen = tune_grouping(
             trained.network, self.refiner, self.config, self.tuning, self.tune_sets, self.train.device, run.say
         )
