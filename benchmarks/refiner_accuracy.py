@@ -37,6 +37,8 @@ def objects(split: Path, min_points: int = 30) -> list[tuple[np.ndarray, list[np
 def confusion(model_path: Path, found: list[tuple[np.ndarray, list[np.ndarray], list[int]]]) -> np.ndarray:
     """(c, c) counts, rows the true category, columns the refiner's argmax."""
     model = load_model(model_path)
+    if model.refiner is None:
+        raise SystemExit(f"{model_path}: this point model has no refiner")
     counts = np.zeros((len(CATEGORY_NAMES), len(CATEGORY_NAMES)), int)
     for points, members, categories in found:
         probabilities, _ = score_proposals(model.refiner, points, members, model.config.refine.points, "cpu")

@@ -26,7 +26,8 @@ from clutter_shape.segmentation.config import (
 )
 from clutter_shape.segmentation.model_io import load_model, save_model
 from clutter_shape.segmentation.pointnet import PointSegNet
-from clutter_shape.segmentation.train import train_point_segmentation
+from clutter_shape.segmentation.train import _add_scales, train_point_segmentation
+from clutter_shape.sim.generate import generate_split
 
 SMALL = PointSegConfig(
     network=PointNetConfig(channels=(16, 32, 48, 64), embedding=16), refine=RefineConfig(width=32, epochs=2)
@@ -165,7 +166,7 @@ def test_training_runs_validates_and_resumes(tiny_dataset, tmp_path):
     first_round = [r for r in scale_rows if len(r["more_scales"]) == 1]
     assert {tuple(r["more_scales"][0]) for r in first_round} == pairs - {(chosen.link_radius, chosen.shift_tolerance)}
     winner = max(first_round, key=rank)
-    gained = winner["mAP"] >= best["mAP"] + GroupingTuningConfig().min_scale_gain
+    gained = winner["mAP"] >= best["mAP"] + grid.min_scale_gain
     assert (chosen.more_scales[:1] == (tuple(winner["more_scales"][0]),)) if gained else chosen.more_scales == ()
     assert all(tuple(map(tuple, r.get("more_scales", ()))) == chosen.more_scales for r in weight_rows)
     weighed = max(weight_rows, key=rank)
@@ -188,12 +189,14 @@ def test_training_runs_validates_and_resumes(tiny_dataset, tmp_path):
         len(r["mAP_per_set"]) == 2 and r["mAP_per_set"][0] == r["mAP_per_set"][1]
         for r in twice["grouping_tuning"].values()
     )
-    # More objects for the refiner (here the same scenes again) retrain the refiner alone.
+    # More objects for the refiner (one more scene) retrain the refiner alone.
     refiner_before = load_model(tmp_path / "a.pt").refiner.state_dict()
+    extra = tmp_path / "more"
+    generate_split(extra, "train", scenes=1, objects=(5, 5), seed=24, progress=False)
     more = train_point_segmentation(
-        tiny_dataset, tmp_path / "a.pt", config, SMALL, progress=False, tuning=grid, refine_also=[tiny_dataset]
+        tiny_dataset, tmp_path / "a.pt", config, SMALL, progress=False, tuning=grid, refine_also=[extra]
     )
-    assert more["history"] == first["history"] and more["refine_also"] == [{"dataset": "data", "scenes": 2}]
+    assert more["history"] == first["history"] and more["refine_also"] == [{"dataset": str(extra), "scenes": 1}]
     assert first["refine_also"] == []
     refiner_after = load_model(tmp_path / "a.pt").refiner.state_dict()
     assert any(not torch.allclose(refiner_before[k].float(), refiner_after[k].float()) for k in refiner_before)
@@ -210,10 +213,11 @@ def test_refine_also_is_checked(capsys, tiny_dataset, tmp_path):
         err = capsys.readouterr().err.strip().splitlines()
         assert code == 2 and len(err) == 1 and message in err[0] and not out.exists()
     empty = tmp_path / "empty"
-    (empty / "val").mkdir(parents=True)
-    code = main([*args, str(empty), "--epochs", "1"])
-    err = capsys.readouterr().err.strip().splitlines()
-    assert code == 2 and len(err) == 1 and "train" in err[0] and not out.exists()
+    (empty / "train").mkdir(parents=True)
+    for other, message in ((empty, "no scenes"), (tiny_dataset, "is the training dataset")):
+        code = main([*args, str(other), "--epochs", "1"])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and len(err) == 1 and message in err[0] and not out.exists()
 
 
 def test_the_shipped_model_loads_and_segments(ten_object_scene):
@@ -380,6 +384,8 @@ def test_the_semantic_weight_renames_and_rescores_proposals(ten_object_scene):
         (["--method", "point", "--scales", "5"], "LINK/SHIFT pairs"),
         (["--method", "point", "--scales", "5/x,4/20"], "LINK/SHIFT pairs"),
         (["--method", "point", "--scales", "5/0"], "LINK/SHIFT pairs"),
+        (["--method", "point", "--scales", "5/nan"], "LINK/SHIFT pairs"),
+        (["--method", "point", "--scales", "5/10,5/10"], "names a pair twice"),
     ],
 )
 def test_impossible_point_options_are_one_line_errors(capsys, ten_object_scene, tmp_path, extra, fragment):
@@ -399,3 +405,27 @@ def test_scales_override_the_models_grouping(ten_object_scene, tmp_path):
     written = load_segmentation(tmp_path)
     assert np.array_equal(written.instance, expected.instance)
     assert np.allclose(written.instance_score, expected.instance_score)
+
+
+def test_scales_are_added_greedily_while_they_gain():
+    """A fake scorer: 5/10 alone 0.40; with 5/7.5 0.43, with 4/20 0.45, with both 0.46; then no
+    candidate is left. Candidates are the best singles, tried in the order of their scores."""
+    grid = GroupingTuningConfig(max_scales=4, scale_candidates=2, min_scale_gain=0.002)
+    single = lambda link, shift, m: ((m, m), {"link_radius": link, "shift_tolerance": shift, "min_points": 60})  # noqa: E731
+    pairs = ((0.005, 0.01, 0.4), (0.004, 0.02, 0.3), (0.005, 0.0075, 0.35), (0.006, 0.01, 0.1))
+    singles = [single(*pair) for pair in pairs]
+    gains = {(0.004, 0.02): 0.05, (0.005, 0.0075): 0.03, (0.006, 0.01): 0.5}
+    tried = []
+
+    def score(settings: dict):
+        extras = settings["more_scales"]
+        tried.append(extras)
+        value = 0.40 + sum(gains[e] for e in extras) - (0.02 if len(extras) == 2 else 0.0)
+        return (value, value), settings
+
+    best = _add_scales(singles[0], singles, grid, score)
+    # 6/10 is not among the 2 best candidates, so its large gain is never seen.
+    assert tried == [((0.005, 0.0075),), ((0.004, 0.02),), ((0.004, 0.02), (0.005, 0.0075))]
+    assert best[1]["more_scales"] == ((0.004, 0.02), (0.005, 0.0075))
+    stop = GroupingTuningConfig(max_scales=4, scale_candidates=2, min_scale_gain=0.2)
+    assert _add_scales(singles[0], singles, stop, score) is singles[0]

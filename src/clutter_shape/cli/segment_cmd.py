@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 from collections.abc import Callable
 from pathlib import Path
 
@@ -60,8 +61,10 @@ def _scales(text: str) -> tuple[tuple[float, float], ...]:
         pairs = tuple(tuple(float(v) / 1000 for v in pair.split("/", 1)) for pair in text.split(","))
     except ValueError:
         pairs = ()
-    if not pairs or any(len(pair) != 2 or min(pair) <= 0 for pair in pairs):
+    if not pairs or any(len(pair) != 2 or not all(math.isfinite(v) and v > 0 for v in pair) for pair in pairs):
         raise ClutterShapeError(f"--scales: expected LINK/SHIFT pairs in mm, such as 5/10,4/20, not {text!r}")
+    if len(set(pairs)) < len(pairs):
+        raise ClutterShapeError(f"--scales: {text!r} names a pair twice")
     return pairs
 
 

@@ -66,9 +66,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         action="append",
         default=[],
         metavar="DATASET",
-        help="segmentation, point: the proposal refiner also learns from the objects of DATASET/train (other "
-        "scenes, e.g. more instances: docs/training.md); the backbone trains on the training dataset alone "
-        "(repeatable)",
+        help="segmentation, point: the proposal refiner also learns from the objects of DATASET/train (its "
+        "first --scenes scenes; another dataset, e.g. more instances: docs/training.md); the backbone trains on "
+        "the training dataset alone (repeatable)",
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.set_defaults(run=run)
@@ -86,7 +86,7 @@ def _with_options(config: Config, args: argparse.Namespace) -> Config:
     return replace(config, **{k: v for k, v in given.items() if v is not None})
 
 
-def _tuned(args: argparse.Namespace) -> dict:
+def _trainer_options(args: argparse.Namespace) -> dict:
     """The keyword arguments both segmentation trainers take from the command line."""
     return {"progress": not args.quiet, "tune_also": args.tune_also}
 
@@ -117,7 +117,8 @@ def run(args: argparse.Namespace) -> int:
     from clutter_shape.segmentation.train import grouping_name, train_point_segmentation
 
     config = _with_options(TrainConfig(), args)
-    training = train_point_segmentation(args.dataset, args.out, config, refine_also=args.refine_also, **_tuned(args))
+    options = _trainer_options(args)
+    training = train_point_segmentation(args.dataset, args.out, config, refine_also=args.refine_also, **options)
     final, grouping = training["final_val"], training["grouping"]
     print(
         f"{args.out}: {training['train_scenes']} scenes, {len(training['history'])} epochs in "
@@ -147,7 +148,8 @@ def _train_rgb(args: argparse.Namespace) -> int:
     from clutter_shape.segmentation.rgb.train import train_rgb_segmentation
 
     config = _with_options(ImageTrainConfig(), args)
-    training = train_rgb_segmentation(args.dataset, args.out, config, train_also=args.train_also, **_tuned(args))
+    options = _trainer_options(args)
+    training = train_rgb_segmentation(args.dataset, args.out, config, train_also=args.train_also, **options)
     final = training["final_val"]
     after = training["resumed_after_epoch"]
     resumed = f" (this run resumed after epoch {after})" if after else ""

@@ -1,7 +1,8 @@
 """Training the point network: semantic cross-entropy plus offset regression (SoftGroup's
 point-wise losses), validation mAP after every epoch. Three stages of the training engine
 (checkpoints and resume): the proposal refiner once, the backbone in epochs, then the
-grouping's link radius, shift tolerance and minimum size tuned on the validation scenes.
+grouping's link radius, shift tolerance and minimum size tuned on the validation scenes,
+further scales added to it greedily, and the semantic weight.
 
 The grouping settings are tuned, not fixed, because they follow the sensor: with exact
 depth an object's surface is one voxel thick and offsets are clean, so loose links work;
@@ -21,6 +22,7 @@ import torch
 from torch.nn import functional as F
 
 from clutter_shape.dataset.reader import some_scenes
+from clutter_shape.errors import ClutterShapeError
 from clutter_shape.evaluation.segmentation_ap import SceneInstances, segmentation_ap
 from clutter_shape.geometry.transforms import MIRROR_X, rotation_z
 from clutter_shape.objects.categories import CATEGORY_NAMES
@@ -170,6 +172,8 @@ def tune_grouping(
     tried (with the mAP of each set), and the chosen combination's key in that table."""
     outputs = [validation_outputs(network, items, device) for items in sets]
     results = {}
+    # A single setting is one scale, whatever scales the given config carries.
+    config = replace(config, grouping=replace(config.grouping, more_scales=()))
 
     def score(settings: dict) -> tuple[tuple[float, float], dict]:
         tried = replace(config, grouping=replace(config.grouping, **settings))
@@ -233,9 +237,11 @@ def train_point_segmentation(
     run = Run.open(dataset, out, train, progress, tune_also)
     run.settings["config"] = config.to_json()
     run.same_run = _same_run
+    if any(Path(other).resolve() == Path(dataset).resolve() for other in refine_also):
+        raise ClutterShapeError(f"--refine-also: {dataset} is the training dataset; name another (more objects)")
     refine_dirs = [some_scenes(Path(other), "train", train.max_train_scenes) for other in refine_also]
     refine_settings = asdict(config.refine)
-    extra = [{"dataset": Path(other).name, "scenes": len(d)} for other, d in zip(refine_also, refine_dirs, strict=True)]
+    extra = [{"dataset": str(other), "scenes": len(d)} for other, d in zip(refine_also, refine_dirs, strict=True)]
     if extra:  # absent otherwise, so the refiner of a checkpoint written before the option is kept
         refine_settings["refine_also"] = extra
     run.say(f"fusing {sum(len(d) for d in run.tune_dirs)} validation scenes ...")
