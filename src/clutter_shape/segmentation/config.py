@@ -56,8 +56,8 @@ class GroupingConfig:
     """Further (link radius, shift tolerance) pairs, metres, grouped as well: their proposals
     join those of ``link_radius`` / ``shift_tolerance`` and the best-scored proposals keep
     their points. With the refiner's predicted IoU in the score, tight and loose groupings
-    complement each other: no single setting suits both a stack of touching boxes and a
-    noisy bowl. Chosen by the tuning (``GroupingTuningConfig.max_scales``)."""
+    complement each other (tight ones keep touching objects apart, loose ones keep scattered
+    ones whole). Chosen by the tuning (``GroupingTuningConfig.max_scales``)."""
     semantic_weight: float = 0.25
     """With a refiner, a proposal's category blends the refiner's probabilities with the mean
     of the backbone's per-point scores, this weight on the backbone's (geometric mean; 0:
