@@ -68,9 +68,11 @@ def _scales(text: str) -> tuple[tuple[float, float], ...]:
     return pairs
 
 
-def _segmenter(args: argparse.Namespace) -> Callable[[SceneData, FusedCloud, Path], Segmentation]:
+def _segmenter(
+    args: argparse.Namespace, scales: tuple[tuple[float, float], ...] | None
+) -> Callable[[SceneData, FusedCloud, Path], Segmentation]:
     """The method's segmentation of a scene and its fused cloud; an image method also writes
-    its per-view masks into the prediction folder."""
+    its per-view masks into the prediction folder. ``scales``: ``--scales``, parsed."""
     if args.method == "rgb":
         from clutter_shape.segmentation.rgb.detect import mask_set
         from clutter_shape.segmentation.rgb.predict import RGBSegmenter
@@ -91,8 +93,8 @@ def _segmenter(args: argparse.Namespace) -> Callable[[SceneData, FusedCloud, Pat
     point = PointSegmenter(args.model, args.device)
     if args.semantic_weight is not None:
         point = point.with_grouping(semantic_weight=args.semantic_weight)
-    if args.scales is not None:
-        (link, shift), *more = _scales(args.scales)
+    if scales is not None:
+        (link, shift), *more = scales
         point = point.with_grouping(link_radius=link, shift_tolerance=shift, more_scales=tuple(more))
     return lambda scene, cloud, pred_dir: point.segment(cloud)
 
@@ -104,8 +106,7 @@ def run(args: argparse.Namespace) -> int:
         raise ClutterShapeError("--semantic-weight belongs to --method point")
     if args.scales is not None and args.method != "point":
         raise ClutterShapeError("--scales belongs to --method point")
-    if args.scales is not None:
-        _scales(args.scales)  # checked before anything is written
+    scales = None if args.scales is None else _scales(args.scales)  # checked before anything is written
     if args.semantic_weight is not None and not 0.0 <= args.semantic_weight <= 1.0:
         raise ClutterShapeError(f"--semantic-weight must lie in 0..1, not {args.semantic_weight:g}")
     if (args.scene / layout.SCENE_CAMERA).is_file():
@@ -117,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
         jobs = [(s, p) for s, p in jobs if not (p / SEGMENTATION).is_file()]
     else:
         raise ClutterShapeError(f"scene folder not found: {args.scene}")
-    segment = _segmenter(args)
+    segment = _segmenter(args, scales)
     for scene_dir, pred_dir in tqdm(jobs, desc="segment", unit="scene", disable=args.quiet or len(jobs) < 2):
         scene = load_scene(scene_dir)
         segmentation = segment(scene, fuse_scene(scene, with_labels=False), pred_dir)

@@ -68,11 +68,11 @@ def proposals(
     """
     points = np.asarray(points, dtype=np.float64)
     shifted = points + offsets
+    per_category = [np.flatnonzero(probabilities[:, c] > config.score_threshold) for c in range(probabilities.shape[1])]
     found = []
     for link, shift in [(config.link_radius, config.shift_tolerance), *config.more_scales]:
         scale = replace(config, link_radius=link, shift_tolerance=shift)
-        for category in range(probabilities.shape[1]):
-            members = np.flatnonzero(probabilities[:, category] > config.score_threshold)
+        for category, members in enumerate(per_category):
             for chosen in surface_components(points, shifted, members, scale):
                 found.append((float(probabilities[chosen, category].mean()), category, chosen))
         if config.class_agnostic:

@@ -164,12 +164,12 @@ def tune_grouping(
     sets: list[list[_Prepared]],
     device: str,
     say,
-) -> tuple[dict, dict, str]:
+) -> tuple[dict, dict]:
     """The link radius, shift tolerance and minimum proposal size of ``grid`` with the best
     mean mAP (then AP50) over the validation ``sets`` (the network runs once per scene), then
     (with a refiner) more scales added to it greedily and the semantic weight at that
-    grouping. Returns the chosen grouping settings, the mAP and AP50 of every combination
-    tried (with the mAP of each set), and the chosen combination's key in that table."""
+    grouping. Returns the chosen grouping settings and the mAP and AP50 of every combination
+    tried (with the mAP of each set), each under its ``grouping_name``."""
     outputs = [validation_outputs(network, items, device) for items in sets]
     results = {}
     # A single setting is one scale, whatever scales the given config carries.
@@ -189,7 +189,7 @@ def tune_grouping(
         best = _add_scales(best, singles, grid, score)
     if refiner is not None and grid.semantic_weights:
         best = max((score({**best[1], "semantic_weight": w}) for w in grid.semantic_weights), key=lambda row: row[0])
-    return dict(best[1]), results, grouping_name(best[1])
+    return dict(best[1]), results
 
 
 def _add_scales(best: tuple, singles: list[tuple], grid: GroupingTuningConfig, score) -> tuple:
@@ -251,8 +251,8 @@ def train_point_segmentation(
         run.say(f"fusing {len(run.train_dirs)} training scenes ...")
         return [_Prepared(s, config) for s in load_samples(run.train_dirs)]
 
-    hooks = _PointHooks(train, config, tuning, load_training, len(run.train_dirs), tune_sets)
-    hooks.refine_dirs = [d for dirs in refine_dirs for d in dirs]
+    more_scenes = [d for dirs in refine_dirs for d in dirs]
+    hooks = _PointHooks(train, config, tuning, load_training, len(run.train_dirs), tune_sets, more_scenes)
     result = fit(
         run,
         [
@@ -264,7 +264,7 @@ def train_point_segmentation(
     trained, tuned = result.trained["backbone"], result.results["grouping tuning"]
     best, grid = tuned["best"], tuned["tuning"]
     config = replace(config, grouping=replace(config.grouping, **best))
-    chosen = grid[tuned["chosen"]]
+    chosen = grid[grouping_name(best)]
     # The last epoch's validation used the untuned grouping on dataset/val alone; the tuned
     # figures are means over the tuning sets.
     untuned = {f"untuned_{k}": v for k, v in trained.metrics.items()}
@@ -287,12 +287,13 @@ class _PointHooks:
         load_training: Callable[[], list[_Prepared]],
         training_scenes: int,
         tune_sets: list[list[_Prepared]],
+        refine_dirs: list[Path] | None = None,
     ):
         self.train, self.config, self.tuning = train, config, tuning
         self._load_training, self._items, self.training_scenes = load_training, None, training_scenes
         self.tune_sets, self.val_items = tune_sets, tune_sets[0]
         self.refiner: ProposalNet | None = None
-        self.refine_dirs: list[Path] = []
+        self.refine_dirs = refine_dirs or []
         """Scenes whose ground-truth instances the refiner learns from besides the training scenes."""
 
     @property
@@ -347,10 +348,10 @@ class _PointHooks:
             "tuning the grouping (link, shift, minimum size, then more scales and the semantic weight) "
             "on the validation scenes ..."
         )
-        best, tuning, chosen = tune_grouping(
+        best, tuning = tune_grouping(
             trained.network, self.refiner, self.config, self.tuning, self.tune_sets, self.train.device, run.say
         )
-        return {"best": best, "tuning": tuning, "chosen": chosen}
+        return {"best": best, "tuning": tuning}
 
     def summary(self, record: dict) -> str:
         return (
