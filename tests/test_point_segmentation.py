@@ -330,6 +330,38 @@ def test_a_stretched_training_scene_keeps_its_offsets_pointing_at_the_centres(ti
     assert np.allclose(features[above, 2] / points[above, 2], features[above, 2][0] / points[above, 2][0], rtol=1e-4)
 
 
+def test_the_kNN_block_is_the_linear_map_of_the_concatenated_edge():
+    """The block projects features before gathering them and pools with ``max``: it must
+    compute what the textbook form (gather, concatenate, linear, ``amax``) computes, values
+    and gradients, so weights trained either way are the same model."""
+    from clutter_shape.segmentation.hierarchy import knn_graph
+    from clutter_shape.segmentation.pointnet import LocalAggregation
+
+    torch.manual_seed(0)
+    block = LocalAggregation(5, 7).double().train()
+    points = torch.rand(60, 3, dtype=torch.float64)
+    neighbours = torch.from_numpy(knn_graph(points.numpy(), 6))
+    features = torch.randn(60, 5, dtype=torch.float64, requires_grad=True)
+
+    def textbook(features):
+        n, k = neighbours.shape
+        relative = (points[neighbours] - points[:, None, :]) / 0.1
+        edges = block.edge(torch.cat([features[neighbours], relative], dim=-1))
+        edges = torch.relu(block.edge_norm(edges.reshape(n * k, -1))).reshape(n, k, -1)
+        return torch.relu(block.out_norm(block.out(edges.amax(dim=1))) + block.skip(features))
+
+    results = []
+    for forward in (lambda f: block(f, points, neighbours, 0.1), textbook):
+        block.zero_grad()
+        out = forward(features)
+        grads = torch.autograd.grad((out * torch.linspace(-1, 1, out.numel()).reshape(out.shape)).sum(),
+                                    [features, *block.parameters()])  # fmt: skip
+        results.append((out, grads))
+    (out, grads), (expected, expected_grads) = results
+    assert torch.allclose(out, expected, atol=1e-12)
+    assert all(torch.allclose(g, e, atol=1e-10) for g, e in zip(grads, expected_grads, strict=True))
+
+
 def test_blended_categories_weigh_refiner_against_backbone():
     from clutter_shape.segmentation.predict import blend_categories
 

@@ -73,10 +73,9 @@ class TrainConfig:
 
     epochs: int = 10
     """A `kinect` cloud holds about 1.7 times the points of an exact one (noise thickens
-    surfaces), so an epoch of 300 scenes takes about 3.5 min on 2 CPU cores; with fusing, the
-    refiner and the tuning, 10 took 48 min in all (about 51 with the refiner on `--refine-also
-    data_more`, README). 9 epochs (43.5 min) lost on the validation scenes (README), so the
-    default stays."""
+    surfaces), so an epoch of 300 scenes takes about 2.45 min on 2 CPU cores; with fusing, the
+    refiner on `--refine-also data_more` and the tuning, 10 took 42.5 min in all (README).
+    9 epochs lost on the validation scenes (README), so the default stays."""
     stretch_range: tuple[float, float] = (0.8, 1.25)
     """Each training scene is stretched by a factor per axis drawn log-uniformly from this
     range (x and y about the workspace centre, z about the table), with its offsets: the

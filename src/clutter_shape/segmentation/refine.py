@@ -43,7 +43,7 @@ class ProposalNet(nn.Module):
 
     def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         x = self.points(features.transpose(1, 2))
-        pooled = torch.cat([x.amax(dim=2), x.mean(dim=2)], dim=1)
+        pooled = torch.cat([x.max(dim=2).values, x.mean(dim=2)], dim=1)  # max: a cheaper backward than amax
         h = self.head(pooled)
         return self.category(h), torch.sigmoid(self.iou(h)).squeeze(1)
 
