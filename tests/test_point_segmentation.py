@@ -330,7 +330,8 @@ def test_a_stretched_training_scene_keeps_its_offsets_pointing_at_the_centres(ti
     assert np.allclose(features[above, 2] / points[above, 2], features[above, 2][0] / points[above, 2][0], rtol=1e-4)
 
 
-def test_the_kNN_block_is_the_linear_map_of_the_concatenated_edge():
+@pytest.mark.parametrize(("cin", "cout", "n"), [(5, 7, 60), (7, 7, 4)])  # 4 points: repeated neighbours
+def test_the_kNN_block_is_the_linear_map_of_the_concatenated_edge(cin, cout, n):
     """The block projects features before gathering them and pools with ``max``: it must
     compute what the textbook form (gather, concatenate, linear, ``amax``) computes, values
     and gradients, so weights trained either way are the same model."""
@@ -338,10 +339,10 @@ def test_the_kNN_block_is_the_linear_map_of_the_concatenated_edge():
     from clutter_shape.segmentation.pointnet import LocalAggregation
 
     torch.manual_seed(0)
-    block = LocalAggregation(5, 7).double().train()
-    points = torch.rand(60, 3, dtype=torch.float64)
+    block = LocalAggregation(cin, cout).double().train()
+    points = torch.rand(n, 3, dtype=torch.float64)
     neighbours = torch.from_numpy(knn_graph(points.numpy(), 6))
-    features = torch.randn(60, 5, dtype=torch.float64, requires_grad=True)
+    features = torch.randn(n, cin, dtype=torch.float64, requires_grad=True)
 
     def textbook(features):
         n, k = neighbours.shape

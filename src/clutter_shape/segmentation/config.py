@@ -61,10 +61,10 @@ class GroupingConfig:
     semantic_weight: float = 0.25
     """With a refiner, a proposal's category blends the refiner's probabilities with the mean
     of the backbone's per-point scores, this weight on the backbone's (geometric mean; 0:
-    the refiner alone). With the model shipped before it (refiner alone), 0.25 raised
+    the refiner alone). With the model shipped two models ago (refiner alone), 0.25 raised
     validation mAP from 45.7 to 48.2 (`data/val`) and from 23.8 to 24.3 (`data_unseen/val`,
-    40 scenes). Tuned per model (``GroupingTuningConfig.semantic_weights``): the shipped
-    model, whose refiner learnt from twice the objects, chose 0."""
+    40 scenes). Tuned per model (``GroupingTuningConfig.semantic_weights``): the two models
+    since, whose refiners learnt from twice the objects, chose 0."""
 
 
 @dataclass(frozen=True)
