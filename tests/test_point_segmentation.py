@@ -332,9 +332,10 @@ def test_a_stretched_training_scene_keeps_its_offsets_pointing_at_the_centres(ti
 
 @pytest.mark.parametrize(("cin", "cout", "n"), [(5, 7, 60), (7, 7, 4)])  # 4 points: repeated neighbours
 def test_the_kNN_block_is_the_linear_map_of_the_concatenated_edge(cin, cout, n):
-    """The block projects features before gathering them and pools with ``max``: it must
-    compute what the textbook form (gather, concatenate, linear, ``amax``) computes, values
-    and gradients, so weights trained either way are the same model."""
+    """While training, the block projects features before gathering them and pools with
+    ``max``: it must compute what the textbook form (gather, concatenate, linear, ``amax``)
+    computes, values and gradients, and so must its inference path, so weights trained
+    either way are the same model."""
     from clutter_shape.segmentation.hierarchy import knn_graph
     from clutter_shape.segmentation.pointnet import LocalAggregation
 
@@ -361,6 +362,8 @@ def test_the_kNN_block_is_the_linear_map_of_the_concatenated_edge(cin, cout, n):
     (out, grads), (expected, expected_grads) = results
     assert torch.allclose(out, expected, atol=1e-12)
     assert all(torch.allclose(g, e, atol=1e-10) for g, e in zip(grads, expected_grads, strict=True))
+    with torch.no_grad():  # inference takes the other path
+        assert torch.allclose(block(features, points, neighbours, 0.1), expected, atol=1e-12)
 
 
 def test_blended_categories_weigh_refiner_against_backbone():

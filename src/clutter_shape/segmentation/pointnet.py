@@ -29,12 +29,14 @@ def _dense(cin: int, cout: int) -> nn.Sequential:
 class LocalAggregation(nn.Module):
     """Residual kNN block: MLP on [neighbour feature, relative position], max over neighbours.
 
-    The edge layer is one linear map of the concatenation, W [f_j, r_ij] = W_f f_j + W_r r_ij,
-    computed as such: W_f projects each point's feature once and the projections are gathered,
-    instead of multiplying every (point, neighbour) pair, and the max over neighbours is
-    ``max`` (whose backward scatters to the winner) rather than ``amax`` (which compares the
-    whole edge tensor again). Same parameters and function, about 30 % less time per
-    training step on CPU.
+    The edge layer is one linear map of the concatenation, W [f_j, r_ij] = W_f f_j + W_r r_ij.
+    While training it is computed as such: W_f projects each point's feature once and the
+    projections are gathered, instead of multiplying every (point, neighbour) pair, and the
+    max over neighbours is ``max`` (whose backward scatters to the winner) rather than
+    ``amax`` (whose backward compares the whole edge tensor again): 30-40 % less time per
+    training step on CPU (``benchmarks/point_step.py``). Without gradients the plain form,
+    gather, concatenate, multiply and ``amax``, is the faster one, so inference keeps it.
+    The parameters and the function are the same either way.
     """
 
     def __init__(self, cin: int, cout: int):
@@ -49,12 +51,16 @@ class LocalAggregation(nn.Module):
         self, features: torch.Tensor, points: torch.Tensor, neighbours: torch.Tensor, scale: float
     ) -> torch.Tensor:
         n, k = neighbours.shape
-        weight, cin = self.edge.weight, features.shape[1]
         relative = (points[neighbours] - points[:, None, :]) / scale
-        edges = (features @ weight[:, :cin].T)[neighbours] + relative @ weight[:, cin:].T
+        training = torch.is_grad_enabled()
+        if training:
+            weight, cin = self.edge.weight, features.shape[1]
+            edges = (features @ weight[:, :cin].T)[neighbours] + relative @ weight[:, cin:].T
+        else:
+            edges = self.edge(torch.cat([features[neighbours], relative], dim=-1))
         edges = torch.relu(self.edge_norm(edges.reshape(n * k, -1))).reshape(n, k, -1)
-        pooled = self.out_norm(self.out(edges.max(dim=1).values))
-        return torch.relu(pooled + self.skip(features))
+        pooled = edges.max(dim=1).values if training else edges.amax(dim=1)
+        return torch.relu(self.out_norm(self.out(pooled)) + self.skip(features))
 
 
 def _pool_max(features: torch.Tensor, parent: torch.Tensor, size: int) -> torch.Tensor:

@@ -1,0 +1,98 @@
+"""Time of a point-network training step and of its inference, with the kNN block as it is
+(projection before the gather and ``max`` while training, the plain form without gradients)
+and in its textbook form (gather, concatenate, one linear map, ``amax``) throughout.
+
+    python benchmarks/point_step.py data/train --scenes 6 --steps 6
+
+Both forms compute the same function with the same parameters
+(``tests/test_point_segmentation.py`` checks values and gradients), so this prints what the
+cheaper form saves: seconds per training step (``TrainConfig.scenes_per_step`` scenes,
+AdamW, deterministic algorithms on, as ``train`` runs them), seconds per scene of inference,
+and the ratios. The first step of each form warms up and is not counted; inference takes
+the fastest of three passes per scene.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from clutter_shape.dataset.reader import scene_dirs
+from clutter_shape.objects.categories import CATEGORY_NAMES
+from clutter_shape.segmentation import pointnet
+from clutter_shape.segmentation.config import PointSegConfig, TrainConfig
+from clutter_shape.segmentation.samples import load_samples
+from clutter_shape.segmentation.train import _batch, _Prepared, point_losses
+
+
+def textbook_forward(self, features, points, neighbours, scale):
+    """LocalAggregation.forward written as the block's docstring defines it."""
+    n, k = neighbours.shape
+    relative = (points[neighbours] - points[:, None, :]) / scale
+    edges = self.edge(torch.cat([features[neighbours], relative], dim=-1))
+    edges = torch.relu(self.edge_norm(edges.reshape(n * k, -1))).reshape(n, k, -1)
+    return torch.relu(self.out_norm(self.out(edges.amax(dim=1))) + self.skip(features))
+
+
+def time_form(items: list[_Prepared], config: PointSegConfig, train: TrainConfig, steps: int) -> tuple[float, float]:
+    """(s per training step, s per scene of inference) with the block's current forward."""
+    torch.manual_seed(0)
+    network = pointnet.PointSegNet(config.network, len(CATEGORY_NAMES)).train()
+    optimizer = torch.optim.AdamW(network.parameters(), train.learning_rate)
+    rng, per_step, seconds = np.random.default_rng(0), train.scenes_per_step, []
+    for step in range(steps + 1):
+        start = (step * per_step) % max(1, len(items) - per_step + 1)
+        features, hierarchy, semantic, offsets = _batch(items[start : start + per_step], rng, train.stretch_range)
+        began = time.perf_counter()
+        outputs = network(torch.from_numpy(features), pointnet.hierarchy_tensors(hierarchy, "cpu"))
+        loss = point_losses(outputs, torch.from_numpy(semantic), torch.from_numpy(offsets), train.offset_weight)
+        optimizer.zero_grad()
+        loss["total"].backward()
+        optimizer.step()
+        if step:
+            seconds.append(time.perf_counter() - began)
+    network.eval()
+    inference = []
+    with torch.no_grad():
+        for item in items:
+            features, hierarchy, _, _ = _batch([item], None)
+            inputs = torch.from_numpy(features), pointnet.hierarchy_tensors(hierarchy, "cpu")
+            network(*inputs)
+            runs = []
+            for _ in range(3):  # the fastest of three: a busy core shows as noise, not as cost
+                began = time.perf_counter()
+                network(*inputs)
+                runs.append(time.perf_counter() - began)
+            inference.append(min(runs))
+    return float(np.mean(seconds)), float(np.mean(inference))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("split", type=Path, help="a split of training scenes, e.g. data/train")
+    parser.add_argument("--scenes", type=int, default=6)
+    parser.add_argument("--steps", type=int, default=6, help="timed training steps per form")
+    args = parser.parse_args()
+    config, train = PointSegConfig(), TrainConfig()
+    items = [_Prepared(s, config) for s in load_samples(scene_dirs(args.split)[: args.scenes])]
+    points = np.mean([len(i.sample.points) for i in items])
+    print(f"{len(items)} scenes of {args.split} ({points:.0f} points on average), {train.scenes_per_step} per step")
+    current = pointnet.LocalAggregation.forward
+    torch.use_deterministic_algorithms(True)
+    results = {}
+    forms = (("textbook (concatenate, amax)", textbook_forward), ("shipped (project + max in training)", current))
+    for name, forward in forms:
+        pointnet.LocalAggregation.forward = forward
+        results[name] = time_form(items, config, train, args.steps)
+        print(f"{name:36s} training {results[name][0]:.3f} s/step | inference {results[name][1]:.3f} s/scene")
+    pointnet.LocalAggregation.forward = current
+    (old_step, old_inf), (new_step, new_inf) = results.values()
+    print(f"shipped / textbook: training {new_step / old_step:.2f}x the time, inference {new_inf / old_inf:.2f}x")
+
+
+if __name__ == "__main__":
+    main()
