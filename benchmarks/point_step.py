@@ -1,15 +1,14 @@
-"""Time of a point-network training step and of its inference, with the kNN block as it is
-(projection before the gather and ``max`` while training, the plain form without gradients)
-and in its textbook form (gather, concatenate, one linear map, ``amax``) throughout.
+"""Time of a point-network training step with the kNN block as it is (projection before the
+gather, ``max``) and in its textbook form (gather, concatenate, one linear map, ``amax``).
 
     python benchmarks/point_step.py data/train --scenes 6 --steps 6
 
 Both forms compute the same function with the same parameters
 (``tests/test_point_segmentation.py`` checks values and gradients), so this prints what the
 cheaper form saves: seconds per training step (``TrainConfig.scenes_per_step`` scenes,
-AdamW, deterministic algorithms on, as ``train`` runs them), seconds per scene of inference,
-and the ratios. The first step of each form warms up and is not counted; inference takes
-the fastest of three passes per scene.
+AdamW, deterministic algorithms on, as ``train`` runs them) and the ratio. The first step
+of each form warms up and is not counted. Inference is not timed: without gradients the
+block takes the textbook form itself.
 """
 
 from __future__ import annotations
@@ -38,8 +37,8 @@ def textbook_forward(self, features, points, neighbours, scale):
     return torch.relu(self.out_norm(self.out(edges.amax(dim=1))) + self.skip(features))
 
 
-def time_form(items: list[_Prepared], config: PointSegConfig, train: TrainConfig, steps: int) -> tuple[float, float]:
-    """(s per training step, s per scene of inference) with the block's current forward."""
+def time_form(items: list[_Prepared], config: PointSegConfig, train: TrainConfig, steps: int) -> float:
+    """Seconds per training step with the block's current forward."""
     torch.manual_seed(0)
     network = pointnet.PointSegNet(config.network, len(CATEGORY_NAMES)).train()
     optimizer = torch.optim.AdamW(network.parameters(), train.learning_rate)
@@ -55,20 +54,7 @@ def time_form(items: list[_Prepared], config: PointSegConfig, train: TrainConfig
         optimizer.step()
         if step:
             seconds.append(time.perf_counter() - began)
-    network.eval()
-    inference = []
-    with torch.no_grad():
-        for item in items:
-            features, hierarchy, _, _ = _batch([item], None)
-            inputs = torch.from_numpy(features), pointnet.hierarchy_tensors(hierarchy, "cpu")
-            network(*inputs)
-            runs = []
-            for _ in range(3):  # the fastest of three: a busy core shows as noise, not as cost
-                began = time.perf_counter()
-                network(*inputs)
-                runs.append(time.perf_counter() - began)
-            inference.append(min(runs))
-    return float(np.mean(seconds)), float(np.mean(inference))
+    return float(np.mean(seconds))
 
 
 def main() -> None:
@@ -83,15 +69,14 @@ def main() -> None:
     print(f"{len(items)} scenes of {args.split} ({points:.0f} points on average), {train.scenes_per_step} per step")
     current = pointnet.LocalAggregation.forward
     torch.use_deterministic_algorithms(True)
-    results = {}
-    forms = (("textbook (concatenate, amax)", textbook_forward), ("shipped (project + max in training)", current))
-    for name, forward in forms:
+    seconds = {}
+    for name, forward in (("textbook (concatenate, amax)", textbook_forward), ("shipped (project, max)", current)):
         pointnet.LocalAggregation.forward = forward
-        results[name] = time_form(items, config, train, args.steps)
-        print(f"{name:36s} training {results[name][0]:.3f} s/step | inference {results[name][1]:.3f} s/scene")
+        seconds[name] = time_form(items, config, train, args.steps)
+        print(f"{name:30s} {seconds[name]:.3f} s per training step")
     pointnet.LocalAggregation.forward = current
-    (old_step, old_inf), (new_step, new_inf) = results.values()
-    print(f"shipped / textbook: training {new_step / old_step:.2f}x the time, inference {new_inf / old_inf:.2f}x")
+    textbook, shipped = seconds.values()
+    print(f"shipped / textbook: {shipped / textbook:.2f}x the time")
 
 
 if __name__ == "__main__":

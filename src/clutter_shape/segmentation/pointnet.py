@@ -33,7 +33,7 @@ class LocalAggregation(nn.Module):
     While training it is computed as such: W_f projects each point's feature once and the
     projections are gathered, instead of multiplying every (point, neighbour) pair, and the
     max over neighbours is ``max`` (whose backward scatters to the winner) rather than
-    ``amax`` (whose backward compares the whole edge tensor again): 30-40 % less time per
+    ``amax`` (whose backward compares the whole edge tensor again): 20-40 % less time per
     training step on CPU (``benchmarks/point_step.py``). Without gradients the plain form,
     gather, concatenate, multiply and ``amax``, is the faster one, so inference keeps it.
     The parameters and the function are the same either way.
@@ -52,14 +52,14 @@ class LocalAggregation(nn.Module):
     ) -> torch.Tensor:
         n, k = neighbours.shape
         relative = (points[neighbours] - points[:, None, :]) / scale
-        training = torch.is_grad_enabled()
-        if training:
+        backward = torch.is_grad_enabled()  # the projected form pays off only with a backward pass
+        if backward:
             weight, cin = self.edge.weight, features.shape[1]
             edges = (features @ weight[:, :cin].T)[neighbours] + relative @ weight[:, cin:].T
         else:
             edges = self.edge(torch.cat([features[neighbours], relative], dim=-1))
         edges = torch.relu(self.edge_norm(edges.reshape(n * k, -1))).reshape(n, k, -1)
-        pooled = edges.max(dim=1).values if training else edges.amax(dim=1)
+        pooled = edges.max(dim=1).values if backward else edges.amax(dim=1)
         return torch.relu(self.out_norm(self.out(pooled)) + self.skip(features))
 
 
