@@ -229,3 +229,28 @@ def test_bad_requests_raise_clutter_shape_error() -> None:
         generate("can", {k: v for k, v in params.items() if k != "radius"}, 0)
     with pytest.raises(ClutterShapeError, match="unknown spout"):
         generate("can", {**params, "spout": 1.0}, 0)
+
+
+@pytest.mark.parametrize("held_out", [False, True])
+def test_spray_bottles_have_a_head_and_the_footprint_frame(held_out: bool) -> None:
+    """Bottle style 2: a closed solid in the frame ``canonical_transform`` gives it (the head
+    can make the footprint longer across the body than along it, so the generator turns it),
+    taller than its body by the neck and head, and both nozzle directions occur."""
+    rng = np.random.default_rng(int(held_out))
+    axes = set()
+    for trial in range(40):
+        params = sample_parameters("bottle", rng, held_out)
+        if round(params["style"]) != 2:
+            continue
+        mesh = generate("bottle", params, trial)
+        welded = _welded(mesh)
+        assert welded.is_watertight and welded.is_winding_consistent and welded.volume > 0, params
+        rotation = canonical_transform(welded)[:3, :3]
+        assert np.allclose(rotation, np.eye(3), atol=1e-6), (params, rotation)
+        height = np.ptp(mesh.vertices[:, 2])
+        body = params["body_height"] + params["shoulder_height"]
+        assert height >= body + params["neck_height"] + 0.5 * params["head_height"], (height, params)
+        axes.add(round(params["nozzle_axis"]))
+        if len(axes) == 2 and trial >= 10:
+            break
+    assert axes == {0, 1}

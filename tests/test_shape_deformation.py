@@ -11,8 +11,16 @@ from clutter_shape.geometry.chamfer import chamfer_torch as chamfer
 from clutter_shape.objects.categories import CATEGORY_NAMES
 from clutter_shape.objects.deformation import Deformation, deform_vertices
 from clutter_shape.objects.library import load_library
+from clutter_shape.shape.config import TemplateConfig
 from clutter_shape.shape.deform import SurfaceSampler, deform
-from clutter_shape.shape.templates import build_template, load_templates
+from clutter_shape.shape.templates import (
+    Template,
+    build_template,
+    load_templates,
+    save_templates,
+    template_category,
+    variant_models,
+)
 
 
 def paper_deformation(v: np.ndarray, alpha: np.ndarray, eps: float) -> np.ndarray:
@@ -80,12 +88,20 @@ def test_gradients_recover_a_deformation(mug):
 
 def test_shipped_templates_are_watertight_means_of_the_training_models():
     templates = load_templates()
-    library = load_library()
-    assert set(templates) == set(CATEGORY_NAMES)
+    library, procedural = load_library(), load_library("procedural")
+    variants = {f"{v.category}.{v.name}": v for v in TemplateConfig().variants}
+    assert set(templates) == set(CATEGORY_NAMES) | set(variants)
     for name, template in templates.items():
         mesh = template.mesh
+        assert template.key == name and template.category == template_category(name)
         assert mesh.is_watertight and len(template.vertices) <= 2000, name
         assert np.allclose(mesh.bounds.sum(axis=0), 0, atol=1e-6), name  # centred bounding box
+        if name in variants:
+            training = variant_models(procedural, variants[name])
+            assert len(training) >= 5 and all(m.split == "train" for m in training)
+            mean_extent = np.mean([procedural.mesh(m).extent for m in training], axis=0)
+            assert np.allclose(template.extent, mean_extent, rtol=0.12, atol=0.002), (name, template.extent)
+            continue
         training = [m for m in library.models if m.category == name and m.split in ("train", "both")]
         mean_extent = np.mean([library.mesh(m).extent for m in training], axis=0)
         assert np.allclose(template.extent, mean_extent, rtol=0.12, atol=0.002), (name, template.extent, mean_extent)
@@ -132,3 +148,108 @@ def test_refinement_fits_the_observed_side(mug):
     assert torch.equal(same[0], start[0]) and torch.equal(same[1], start[1])
     scale_only = refine_parameters(bank, "mug", seen, *start, "scale", config, (1 / 3, 3.0), 0.5)
     assert float(scale_only[1]) == 0.0  # the scale head never touches eps
+
+
+def test_template_variants_round_trip_by_key(tmp_path):
+    """A variant is saved and loaded under ``<category>.<variant>``, beside its category's
+    main template, and the bank lists the main one first."""
+    from clutter_shape.shape.regressor import TemplateBank
+
+    shipped = load_templates()
+    sprayer = shipped["bottle.sprayer"]
+    assert sprayer.category == "bottle" and sprayer.variant == "sprayer"
+    kept = {"bottle.sprayer": sprayer, "bottle": shipped["bottle"], "can": shipped["can"]}
+    save_templates(tmp_path, kept, {"note": "test"})
+    loaded = load_templates(tmp_path)
+    assert set(loaded) == set(kept)
+    assert loaded["bottle.sprayer"].variant == "sprayer" and loaded["bottle"].variant == ""
+    assert np.array_equal(loaded["bottle.sprayer"].faces, sprayer.faces)
+    bank = TemplateBank(loaded, 32, 64)
+    assert bank.keys_of("bottle") == ["bottle", "bottle.sprayer"] and bank.keys_of("can") == ["can"]
+    assert "bottle" in bank and "mug" not in bank and bank.category_of("bottle.sprayer") == "bottle"
+    assert Template("bottle", sprayer.vertices, sprayer.faces).key == "bottle"
+
+
+def _seen_from(points: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """The points whose outward side faces ``direction`` (a crude one-camera view of a convex-ish shape)."""
+    centred = points - points.mean(axis=0)
+    return points[centred @ direction > -0.2 * np.abs(centred @ direction).max()]
+
+
+@pytest.mark.parametrize("style", [0, 2])
+def test_the_template_fit_prefers_the_template_of_the_seen_shape(style):
+    """Points seen of a procedural round bottle (style 0) or spray bottle (style 2), in the
+    canonical frame: each bottle template stretched to their box, the fit score
+    (``refine.template_fit``) is lower for the template of the shape's own kind, both when
+    the other template grows a head where nothing was seen and when it misses one."""
+    from clutter_shape.objects.procedural import generate, sample_parameters
+    from clutter_shape.shape.config import TemplateChoiceConfig
+    from clutter_shape.shape.refine import template_fit
+    from clutter_shape.shape.regressor import TemplateBank
+
+    templates = load_templates()
+    bank = TemplateBank({k: templates[k] for k in ("bottle", "bottle.sprayer")}, 32, 512)
+    rng = np.random.default_rng(5)
+    wins = 0
+    for trial in range(4):
+        while True:
+            params = sample_parameters("bottle", rng, held_out=True)
+            if round(params["style"]) == style:
+                break
+        mesh = generate("bottle", params, trial)
+        shape = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
+        points = trimesh.sample.sample_surface(shape, 3000, seed=trial)[0]
+        seen = _seen_from(points, np.array([-0.6, -0.5, 0.6]))[:400]
+        observed = torch.from_numpy(seen[None].astype(np.float32))
+        scores = {}
+        for key in bank.keys_of("bottle"):
+            alpha = torch.from_numpy((np.ptp(points, axis=0) / templates[key].extent)[None].astype(np.float32))
+            scores[key] = float(template_fit(bank, key, observed, alpha, torch.zeros(1), TemplateChoiceConfig())[0])
+        own = "bottle.sprayer" if style == 2 else "bottle"
+        wins += min(scores, key=scores.get) == own
+    assert wins >= 3
+
+
+def test_training_pairs_each_instance_with_its_nearest_template():
+    """``train.nearest_templates``: a held-out round bottle trains on the bottle template, a
+    held-out spray bottle on the sprayer variant, a can on the only can template."""
+    from clutter_shape.objects.procedural import generate, sample_parameters
+    from clutter_shape.shape.samples import ShapeSample
+    from clutter_shape.shape.train import nearest_templates
+
+    rng = np.random.default_rng(11)
+    samples = []
+    for category, style in (("bottle", 0), ("bottle", 2), ("bottle", 2), ("bottle", 1), ("can", None)):
+        while True:
+            params = sample_parameters(category, rng, held_out=True)
+            if style is None or round(params["style"]) == style:
+                break
+        mesh = generate(category, params, len(samples))
+        truth = trimesh.sample.sample_surface(trimesh.Trimesh(mesh.vertices, mesh.faces), 2048, seed=0)[0]
+        samples.append(ShapeSample("s", len(samples), category, truth[:100].astype(np.float32), truth))
+    keys = nearest_templates(samples, load_templates())
+    assert keys[:3] == ["bottle", "bottle.sprayer", "bottle.sprayer"] and keys[3] in ("bottle", "bottle.sprayer")
+    assert keys[4] == "can"
+
+
+def test_variant_templates_average_the_procedural_instances_of_their_style():
+    """``build_variant_templates`` on a coarse grid: the sprayer variant is a closed mesh of
+    the 21 procedural training spray bottles, about their mean box; a variant that no
+    instance matches is a one-line error."""
+    from clutter_shape.errors import ClutterShapeError
+    from clutter_shape.shape.config import TemplateVariant
+    from clutter_shape.shape.templates import build_variant_templates
+
+    coarse = TemplateConfig(grid=20, surface_samples=5000, max_vertices=800)
+    templates, sources = build_variant_templates(coarse)
+    sprayer = templates["bottle.sprayer"]
+    assert set(templates) == {"bottle.sprayer"} and sprayer.variant == "sprayer"
+    assert sprayer.mesh.is_watertight and len(sprayer.vertices) <= 800
+    procedural = load_library("procedural")
+    models = [m for m in procedural.models if m.name in set(sources["bottle.sprayer"])]
+    assert len(models) == 21 and all(round(m.procedural.params["style"]) == 2 for m in models)
+    mean_extent = np.mean([procedural.mesh(m).extent for m in models], axis=0)
+    assert np.allclose(sprayer.extent, mean_extent, rtol=0.15, atol=0.004), (sprayer.extent, mean_extent)
+    assert build_variant_templates(coarse, categories=["can"]) == ({}, {})
+    with pytest.raises(ClutterShapeError, match="no procedural training model"):
+        build_variant_templates(TemplateConfig(variants=(TemplateVariant("bottle", "odd", "style", 7.0),)))

@@ -60,6 +60,8 @@ def test_estimate_writes_the_spec_files(ten_object_scene, untrained_model, tmp_p
     for i, entry in enumerate(data["objects"]):
         assert entry["id"] == i and entry["category"] == CATEGORY_NAMES[segmentation.instance_category[i]]
         assert entry["num_points"] == int(np.sum(segmentation.instance == i)) >= 20
+        template = entry["deformation"]["template"]  # the category's template or one of its variants
+        assert template == entry["category"] or template.startswith(entry["category"] + ".")
         shape = trimesh.load(out / entry["shape"])
         mesh = trimesh.load(out / entry["mesh"])
         assert len(shape.vertices) >= 2048 and mesh.is_watertight
@@ -226,7 +228,10 @@ def test_training_runs_validates_and_resumes(tiny_dataset, tmp_path, monkeypatch
     assert [h["epoch"] for h in first["history"]] == [1, 2]
     assert all(h["val_full"] > 0 and h["val_none"] > 0 for h in first["history"])
     model = load_shape_model(tmp_path / "a.pt")
-    assert model.config == SMALL and set(model.templates) == set(CATEGORY_NAMES)
+    assert model.config == SMALL and set(model.templates) == set(load_templates())
+    assert model.templates["bottle.sprayer"].category == "bottle"
+    per_template = first["train_instances_per_template"]
+    assert sum(per_template.values()) == first["train_instances"] and set(per_template) <= set(model.templates)
     # The same seed reproduces the weights, also when the run is killed after epoch 1 and resumed.
     saves = []
 

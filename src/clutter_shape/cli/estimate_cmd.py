@@ -52,6 +52,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="test-time fitting steps of the parameters to the observed points (default %(default)s; 0: the "
         "network's estimate as it is)",
     )
+    parser.add_argument(
+        "--no-variants",
+        action="store_true",
+        help="deform only each category's main template (default: also its variants, e.g. bottle.sprayer, "
+        "keeping the one that fits the observed points best)",
+    )
+    parser.add_argument(
+        "--variant-weight",
+        type=float,
+        metavar="W",
+        default=EstimateConfig().choice.weight,
+        help="in that choice, the weight of the template surface's distance to the observed points, capped "
+        "at 1 cm, against the observed points' distance to the surface (default %(default)s)",
+    )
     parser.add_argument("--out", type=Path, required=True, help="prediction folder")
     parser.add_argument("--model", type=Path, help="shape model file (default: the shipped model)")
     parser.add_argument("--device", default="cpu")
@@ -91,9 +105,15 @@ def run(args: argparse.Namespace) -> int:
 
     if args.refine_steps < 0:
         raise ClutterShapeError(f"--refine-steps must be 0 or more, got {args.refine_steps}")
+    if not args.variant_weight >= 0:
+        raise ClutterShapeError(f"--variant-weight must be 0 or more, got {args.variant_weight}")
     jobs = _jobs(args)
     defaults = EstimateConfig()
-    config = replace(defaults, refine=replace(defaults.refine, steps=args.refine_steps))
+    config = replace(
+        defaults,
+        refine=replace(defaults.refine, steps=args.refine_steps),
+        choice=replace(defaults.choice, variants=not args.no_variants, weight=args.variant_weight),
+    )
     estimator = ShapeEstimator(args.model, args.deform, config, device=args.device)
     model_path = Path(args.model or SHIPPED_SHAPE_MODEL)
     method = {
@@ -101,6 +121,7 @@ def run(args: argparse.Namespace) -> int:
         "deform": args.deform,
         "pose": args.pose,
         "refine": asdict(config.refine),
+        "template_choice": asdict(config.choice),
         "model": str(model_path),
         "model_sha256": hashlib.sha256(model_path.read_bytes()).hexdigest(),
     }

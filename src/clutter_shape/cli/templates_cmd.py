@@ -23,6 +23,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--out", type=Path, help="output folder (default: the package's shipped templates)")
     parser.add_argument("--category", action="append", help="only this category (repeatable)")
+    parser.add_argument(
+        "--no-variants",
+        action="store_true",
+        help="skip the variant templates (e.g. bottle.sprayer, the mean of the procedural spray bottles)",
+    )
     parser.set_defaults(run=run)
 
 
@@ -37,17 +42,27 @@ def run(args: argparse.Namespace) -> int:
     from clutter_shape.objects.categories import category_id
     from clutter_shape.objects.library import load_library
     from clutter_shape.shape.config import TemplateConfig
-    from clutter_shape.shape.templates import SHIPPED_TEMPLATES, build_templates, save_templates, template_info
+    from clutter_shape.shape.templates import (
+        SHIPPED_TEMPLATES,
+        build_templates,
+        build_variant_templates,
+        save_templates,
+        template_info,
+    )
 
     for name in args.category or []:
         category_id(name)
     library = load_library(args.library)
     config = TemplateConfig()
     templates, sources = build_templates(library, config, args.category)
+    if not args.no_variants:
+        variants, variant_sources = build_variant_templates(config, args.category)
+        templates.update(variants)
+        sources.update(variant_sources)
     out = args.out or SHIPPED_TEMPLATES
     save_templates(out, templates, template_info(config, sources, library))
     for name, template in templates.items():
         extent = "x".join(f"{e * 1000:.0f}" for e in template.extent)
-        print(f"{name:<9} {len(template.vertices):>5} vertices  {extent:>14} mm  from {len(sources[name])} model(s)")
+        print(f"{name:<15} {len(template.vertices):>5} vertices  {extent:>14} mm  from {len(sources[name])} model(s)")
     print(f"{out}: {len(templates)} templates")
     return 0

@@ -47,8 +47,14 @@ class EstimatedObject:
     mesh_vertices: np.ndarray | None = field(default=None, repr=False)
     """(V, 3) world-frame vertices of the deformed template (None when read back without it)."""
     mesh_faces: np.ndarray | None = field(default=None, repr=False)
+    template: str = ""
+    """Key of the template the deformation applies to (``bottle``, ``bottle.sprayer``); ours,
+    beyond the spec, written only when set."""
 
     def to_json(self) -> dict:
+        deformation: dict = {"scale": [float(s) for s in self.scale], "surface": float(self.surface)}
+        if self.template:
+            deformation["template"] = self.template
         return {
             "id": self.id,
             "category": self.category,
@@ -56,7 +62,7 @@ class EstimatedObject:
             "num_points": int(self.num_points),
             "T_world_obj": np.asarray(self.T_world_obj, dtype=np.float64).tolist(),
             "extent": [float(e) for e in self.extent],
-            "deformation": {"scale": [float(s) for s in self.scale], "surface": float(self.surface)},
+            "deformation": deformation,
             "shape": f"{SHAPES_DIR}/{self.id}.ply",
             "mesh": f"{MESHES_DIR}/{self.id}.ply",
         }
@@ -133,6 +139,7 @@ def load_estimates(pred_dir: Path) -> list[EstimatedObject]:
                     scale=tuple(float(s) for s in deformation["scale"]),  # type: ignore[arg-type]
                     surface=float(deformation["surface"]),
                     shape_points=_read_points(shape_file),
+                    template=str(deformation.get("template", "")),
                 )
             )
     except (KeyError, TypeError, ValueError, AttributeError) as exc:

@@ -12,6 +12,17 @@ DEFORM_MODES: tuple[DeformMode, ...] = ("full", "scale", "surface", "none")
 
 
 @dataclass(frozen=True)
+class TemplateVariant:
+    """A second template of a category: the mean of the procedural training instances whose
+    generator parameter ``parameter`` equals ``value`` (``shape.templates``)."""
+
+    category: str
+    name: str
+    parameter: str
+    value: float
+
+
+@dataclass(frozen=True)
 class TemplateConfig:
     """How a category template (the mean training shape) is built, see ``shape.templates``."""
 
@@ -24,6 +35,9 @@ class TemplateConfig:
     survive the grid. It inflates solids by the same amount (about 0.6 mm)."""
     max_vertices: int = 2000
     seed: int = 0
+    variants: tuple[TemplateVariant, ...] = (TemplateVariant("bottle", "sprayer", "style", 2.0),)
+    """Trigger-spray bottles (procedural bottle style 2): no box-cage deformation of the mean
+    plain bottle grows a sprayer's head and trigger."""
 
 
 @dataclass(frozen=True)
@@ -108,6 +122,20 @@ class RefineFitConfig:
 
 
 @dataclass(frozen=True)
+class TemplateChoiceConfig:
+    """How ``estimate`` picks among a category's templates (``shape.refine.template_fit``)."""
+
+    variants: bool = True
+    """False: every category keeps its main template (``estimate --no-variants``)."""
+    weight: float = 1.0
+    """Weight of the capped surface -> observed term against the observed -> surface term."""
+    cap: float = 0.01
+    """Surface points farther than this (m) from every observed point count as this far: the
+    unseen side of an object is far from the observation whichever template is right."""
+    seed: int = 0
+
+
+@dataclass(frozen=True)
 class EstimateConfig:
     """Settings of ``estimate``."""
 
@@ -117,6 +145,7 @@ class EstimateConfig:
     """Points written to shapes/<id>.ply (the spec asks for at least 2048)."""
     seed: int = 0
     refine: RefineFitConfig = field(default_factory=RefineFitConfig)
+    choice: TemplateChoiceConfig = field(default_factory=TemplateChoiceConfig)
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@ from clutter_shape.shape.config import DEFORM_MODES, DeformMode, EstimateConfig
 from clutter_shape.shape.deform import deform
 from clutter_shape.shape.model_io import load_shape_model
 from clutter_shape.shape.pose import PoseSource, Segment
-from clutter_shape.shape.refine import refine_parameters
+from clutter_shape.shape.refine import refine_parameters, template_fit
 from clutter_shape.shape.samples import fixed_count
 
 
@@ -78,10 +78,16 @@ class ShapeEstimator:
         self.bank = self.model.bank(self.config.shape_points, self.config.seed)
         self.fit_bank = self.model.bank(self.config.refine.samples, self.config.refine.seed)
 
-    def parameters(self, segments: list[Segment], poses: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        """(k, 3) alpha and (k,) eps of each segment, in its canonical frame given by ``poses``."""
+    def _candidates(self, category: str) -> list[str]:
+        """The template keys tried for a category: all of them, or the main one alone."""
+        return self.bank.keys_of(category) if self.config.choice.variants else [category]
+
+    def parameters(self, segments: list[Segment], poses: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, list[str]]:
+        """(k, 3) alpha, (k,) eps and the template key of each segment, in its canonical frame
+        given by ``poses``. A category with several templates has each one regressed and
+        fitted; the one that fits the observed points best is kept (``refine.template_fit``)."""
         if self.mode == "none" or not segments:
-            return np.ones((len(segments), 3)), np.zeros(len(segments))
+            return np.ones((len(segments), 3)), np.zeros(len(segments)), [s.category for s in segments]
         points = self.model.config.input_points
         observed = np.stack(
             [
@@ -91,30 +97,47 @@ class ShapeEstimator:
                 for s, T in zip(segments, poses, strict=True)
             ]
         ).astype(np.float32)
-        template = torch.stack([self.bank.network_points[s.category] for s in segments])
-        category = torch.tensor([category_id(s.category) for s in segments])
+        # One row per (segment, template of its category).
+        rows = [(i, key) for i, s in enumerate(segments) for key in self._candidates(s.category)]
+        owner = torch.tensor([i for i, _ in rows])
+        keys = [key for _, key in rows]
+        observed_t = torch.from_numpy(observed).to(self.device)[owner.to(self.device)]
+        template = torch.stack([self.bank.network_points[key] for key in keys]).to(self.device)
+        category = torch.tensor([category_id(segments[i].category) for i, _ in rows], device=self.device)
         with torch.no_grad():
-            outputs = self.model.network(
-                torch.from_numpy(observed).to(self.device), template.to(self.device), category.to(self.device)
-            )
+            outputs = self.model.network(observed_t, template, category)
         scale, surface = outputs[self.mode]
-        if self.config.refine.steps:
-            observed_t = torch.from_numpy(observed).to(self.device)
-            for name in dict.fromkeys(s.category for s in segments):
-                rows = torch.tensor([i for i, s in enumerate(segments) if s.category == name], device=self.device)
+        fit = torch.zeros(len(rows), device=self.device)
+        for key in dict.fromkeys(keys):
+            group = torch.tensor([r for r, k in enumerate(keys) if k == key], device=self.device)
+            if self.config.refine.steps:
                 fitted = refine_parameters(
                     self.fit_bank,
-                    name,
-                    observed_t[rows],
-                    scale[rows],
-                    surface[rows],
+                    key,
+                    observed_t[group],
+                    scale[group],
+                    surface[group],
                     self.mode,
                     self.config.refine,
                     self.model.config.scale_range,
                     self.model.config.surface_range,
                 )
-                scale, surface = scale.index_put((rows,), fitted[0]), surface.index_put((rows,), fitted[1])
-        return scale.double().cpu().numpy(), surface.double().cpu().numpy()
+                scale, surface = scale.index_put((group,), fitted[0]), surface.index_put((group,), fitted[1])
+            if len(self._candidates(self.bank.category_of(key))) > 1:
+                score = template_fit(
+                    self.fit_bank, key, observed_t[group], scale[group], surface[group], self.config.choice
+                )
+                fit = fit.index_put((group,), score)
+        best: dict[int, int] = {}
+        for r, (i, _) in enumerate(rows):
+            if i not in best or float(fit[r]) < float(fit[best[i]]):
+                best[i] = r
+        chosen = torch.tensor([best[i] for i in range(len(segments))], device=self.device)
+        return (
+            scale[chosen].double().cpu().numpy(),
+            surface[chosen].double().cpu().numpy(),
+            [keys[best[i]] for i in range(len(segments))],
+        )
 
     def estimate(self, segments: list[Segment], pose_source: PoseSource) -> SceneEstimate:
         """Objects for the usable segments (renumbered 0..k-1), the others listed as skipped."""
@@ -142,12 +165,12 @@ class ShapeEstimator:
                 continue
             usable.append(segment)
             poses.append(pose)
-        scale, surface = self.parameters(usable, poses)
-        for k, (segment, pose) in enumerate(zip(usable, poses, strict=True)):
+        scale, surface, keys = self.parameters(usable, poses)
+        for k, (segment, pose, key) in enumerate(zip(usable, poses, keys, strict=True)):
             a = torch.from_numpy(scale[k : k + 1]).float()
             e = torch.from_numpy(surface[k : k + 1]).float()
-            vertices = deform(self.bank.vertices[segment.category], a, e)
-            samples = self.bank.samplers[segment.category](vertices)[0].numpy()
+            vertices = deform(self.bank.vertices[key], a, e)
+            samples = self.bank.samplers[key](vertices)[0].numpy()
             vertices = vertices[0].numpy()
             result.objects.append(
                 EstimatedObject(
@@ -161,7 +184,8 @@ class ShapeEstimator:
                     surface=float(surface[k]),
                     shape_points=transform_points(pose, samples).astype(np.float32),
                     mesh_vertices=transform_points(pose, vertices),
-                    mesh_faces=self.bank.faces[segment.category].numpy(),
+                    mesh_faces=self.bank.faces[key].numpy(),
+                    template=key,
                 )
             )
             result.kept.append(segment.index)

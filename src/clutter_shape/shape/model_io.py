@@ -16,7 +16,7 @@ from clutter_shape.errors import ClutterShapeError
 from clutter_shape.objects.categories import CATEGORY_NAMES
 from clutter_shape.shape.config import RegressorConfig
 from clutter_shape.shape.regressor import ShapeRegressor, TemplateBank
-from clutter_shape.shape.templates import Template
+from clutter_shape.shape.templates import Template, template_category
 from clutter_shape.torch_io import check_device, cpu_state, read_model_file, save_torch
 
 FORMAT = "clutter-shape-shape/1"
@@ -61,7 +61,12 @@ def load_shape_model(path: Path | None = None, device: str = "cpu") -> ShapeMode
     try:
         config = RegressorConfig.from_json(payload["config"])
         templates = {
-            name: Template(name, entry["vertices"].numpy().astype(np.float32), entry["faces"].numpy().astype(np.int64))
+            name: Template(
+                template_category(name),
+                entry["vertices"].numpy().astype(np.float32),
+                entry["faces"].numpy().astype(np.int64),
+                name[len(template_category(name)) + 1 :],
+            )
             for name, entry in payload["templates"].items()
         }
         network = ShapeRegressor(config, len(categories))

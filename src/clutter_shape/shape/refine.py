@@ -7,6 +7,12 @@ observed points: the loss is the mean squared distance from each observed point 
 sampled surface (one-sided: the unseen side is not observed, so it must not pull), plus a
 prior that keeps the parameters near the network's estimate, which settles what the view
 does not show. Every learnt head is refined the same way, so Table I stays a fair comparison.
+
+Where a category has several templates (``shape.templates``), each is fitted and
+``template_fit`` scores the result: the fit term both ways, the surface-to-observation side
+capped (the unseen back of any template is far from every observed point, alike for all
+templates), so a template that grows parts where nothing was seen (a sprayer head on a
+plain bottle) loses, and one that misses parts that were seen loses too.
 """
 
 from __future__ import annotations
@@ -14,7 +20,7 @@ from __future__ import annotations
 import torch
 
 from clutter_shape.objects.categories import get_category
-from clutter_shape.shape.config import DeformMode, RefineFitConfig
+from clutter_shape.shape.config import DeformMode, RefineFitConfig, TemplateChoiceConfig
 from clutter_shape.shape.regressor import TemplateBank, deformed_samples
 
 CM = 100.0
@@ -22,7 +28,7 @@ CM = 100.0
 
 def refine_parameters(
     bank: TemplateBank,
-    category: str,
+    key: str,
     observed: torch.Tensor,
     scale: torch.Tensor,
     surface: torch.Tensor,
@@ -31,7 +37,7 @@ def refine_parameters(
     scale_range: tuple[float, float],
     surface_range: float,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Refined (k, 3) alpha and (k,) eps for k instances of one category.
+    """Refined (k, 3) alpha and (k,) eps for k instances fitted with template ``key``.
 
     observed : (k, n, 3) observed points in the canonical frames (metres).
     """
@@ -42,7 +48,7 @@ def refine_parameters(
     eps = start_eps.clone().requires_grad_(mode in ("full", "surface"))
     free = [p for p in (log_alpha, eps) if p.requires_grad]
     optimizer = torch.optim.Adam(free, lr=config.learning_rate)
-    symmetric = get_category(category).symmetric
+    symmetric = get_category(bank.category_of(key)).symmetric
     generator = torch.Generator().manual_seed(config.seed)
     observed_cm = observed * CM
     for _ in range(config.steps):
@@ -50,7 +56,7 @@ def refine_parameters(
         if symmetric:
             tied = 0.5 * (alpha[:, 0] + alpha[:, 1])
             alpha = torch.stack([tied, tied, alpha[:, 2]], dim=1)
-        surface_points = deformed_samples(bank, category, alpha, eps, generator) * CM
+        surface_points = deformed_samples(bank, key, alpha, eps, generator) * CM
         fit = torch.cdist(observed_cm, surface_points).square().min(dim=2).values.mean(dim=1)
         prior = (log_alpha - start_log).square().sum(dim=1) + (eps - start_eps).square()
         loss = (fit + config.prior * prior).sum()
@@ -64,3 +70,24 @@ def refine_parameters(
             tied = 0.5 * (alpha[:, 0] + alpha[:, 1])
             alpha = torch.stack([tied, tied, alpha[:, 2]], dim=1)
         return alpha.detach(), eps.clamp(-surface_range, surface_range).detach()
+
+
+def template_fit(
+    bank: TemplateBank,
+    key: str,
+    observed: torch.Tensor,
+    scale: torch.Tensor,
+    surface: torch.Tensor,
+    config: TemplateChoiceConfig,
+) -> torch.Tensor:
+    """(k,) how badly template ``key`` deformed by (scale, surface) explains each instance's
+    observed points (k, n, 3): mean squared distance observed -> surface plus ``config.weight``
+    times the mean of the surface -> observed squared distance capped at ``config.cap``
+    (cm^2). Lower is better; only compared between templates of one category."""
+    generator = torch.Generator().manual_seed(config.seed)
+    with torch.no_grad():
+        surface_points = deformed_samples(bank, key, scale, surface, generator) * CM
+        distance = torch.cdist(observed * CM, surface_points).square()
+        seen = distance.min(dim=2).values.mean(dim=1)
+        grown = distance.min(dim=1).values.clamp(max=(config.cap * CM) ** 2).mean(dim=1)
+    return seen + config.weight * grown

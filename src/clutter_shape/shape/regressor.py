@@ -39,8 +39,8 @@ def farthest_points(points: np.ndarray, count: int) -> np.ndarray:
 
 
 class TemplateBank:
-    """Per category: template vertices and faces as tensors, the network's vertex subset and
-    a surface sampler."""
+    """Per template key (``bottle``, ``bottle.sprayer``, see ``shape.templates``): vertices and
+    faces as tensors, the network's vertex subset and a surface sampler."""
 
     def __init__(self, templates: dict[str, Template], template_points: int, sample_count: int, seed: int = 0):
         self.templates = templates
@@ -52,7 +52,16 @@ class TemplateBank:
         self.samplers = {n: SurfaceSampler(self.faces[n], sample_count, seed) for n in templates}
 
     def __contains__(self, category: str) -> bool:
-        return category in self.templates
+        return any(t.category == category for t in self.templates.values())
+
+    def keys_of(self, category: str) -> list[str]:
+        """The template keys of a category, its main template (key = category) first."""
+        return sorted(
+            (k for k, t in self.templates.items() if t.category == category), key=lambda k: (k != category, k)
+        )
+
+    def category_of(self, key: str) -> str:
+        return self.templates[key].category
 
 
 def _mlp(width_in: int, width: int, out: int) -> nn.Sequential:
@@ -132,11 +141,11 @@ class ShapeRegressor(nn.Module):
 
 def deformed_samples(
     bank: TemplateBank,
-    category: str,
+    key: str,
     scale: torch.Tensor,
     surface: torch.Tensor,
     generator: torch.Generator | None = None,
 ) -> torch.Tensor:
-    """(B, count, 3) points uniform on the template of ``category`` deformed by each item's parameters."""
-    vertices = deform(bank.vertices[category].to(scale), scale, surface)
-    return bank.samplers[category](vertices, generator)
+    """(B, count, 3) points uniform on the template ``key`` deformed by each item's parameters."""
+    vertices = deform(bank.vertices[key].to(scale), scale, surface)
+    return bank.samplers[key](vertices, generator)

@@ -20,6 +20,13 @@ How the mean is taken (``build_template``):
 A category with one training model gets that model, remeshed the same way.
 ``clutter-shape templates`` rebuilds the shipped set; scikit-image and manifold3d
 are only needed for that (``pip install clutter-shape[templates]``).
+
+**Variants** (beyond the paper). A category can hold shapes that no box-cage deformation
+of one mean reaches: a trigger sprayer's head is far from the mean of plain bottles. A
+variant is a second template of the category, the mean of the procedural training
+instances of one generator style (``TemplateConfig.variants``), stored under the key
+``<category>.<variant>``; the estimator deforms every template of the category and keeps
+the one that fits the observed points best (``shape.estimate``).
 """
 
 from __future__ import annotations
@@ -37,11 +44,17 @@ from clutter_shape.atomic_io import atomic_write
 from clutter_shape.errors import ClutterShapeError
 from clutter_shape.objects.categories import CATEGORY_NAMES, category_id
 from clutter_shape.objects.library import ObjectLibrary
-from clutter_shape.shape.config import TemplateConfig
+from clutter_shape.shape.config import TemplateConfig, TemplateVariant
 
 SHIPPED_TEMPLATES = Path(__file__).parent / "data" / "templates"
 """Templates of the built-in YCB library (made by ``clutter-shape templates``)."""
 INDEX = "templates.json"
+VARIANT_SEPARATOR = "."
+
+
+def template_category(key: str) -> str:
+    """The category of a template key (``bottle`` and ``bottle.sprayer`` are both bottles)."""
+    return key.split(VARIANT_SEPARATOR, 1)[0]
 
 
 @dataclass(frozen=True, eq=False)
@@ -53,6 +66,13 @@ class Template:
     """(n, 3) float32, bounding box centred on the origin."""
     faces: np.ndarray
     """(m, 3) int64."""
+    variant: str = ""
+    """Empty for the category's main template (its mean training shape), else the variant's name."""
+
+    @property
+    def key(self) -> str:
+        """The template's name in template sets and model files: ``<category>[.<variant>]``."""
+        return f"{self.category}{VARIANT_SEPARATOR}{self.variant}" if self.variant else self.category
 
     @property
     def extent(self) -> np.ndarray:
@@ -172,6 +192,45 @@ def build_templates(
     return templates, sources
 
 
+def variant_models(library: ObjectLibrary, variant: TemplateVariant) -> list:
+    """The procedural training models of ``library`` that a variant averages."""
+    return [
+        m
+        for m in library.models
+        if m.category == variant.category
+        and m.split in ("train", "both")
+        and m.procedural is not None
+        and m.procedural.params.get(variant.parameter) == variant.value
+    ]
+
+
+def build_variant_templates(
+    config: TemplateConfig | None = None, categories: list[str] | None = None
+) -> tuple[dict[str, Template], dict[str, list[str]]]:
+    """The variant templates of ``config`` (of ``categories`` only, when given), each the
+    mean of its procedural training instances of the built-in procedural library."""
+    from clutter_shape.objects.library import load_library
+
+    config = config or TemplateConfig()
+    library = load_library("procedural")
+    templates: dict[str, Template] = {}
+    sources: dict[str, list[str]] = {}
+    for variant in config.variants:
+        if categories and variant.category not in categories:
+            continue
+        models = variant_models(library, variant)
+        if not models:
+            raise ClutterShapeError(
+                f"template variant {variant.category}.{variant.name}: no procedural training model has "
+                f"{variant.parameter} = {variant.value:g}"
+            )
+        mean = build_template(variant.category, [library.mesh(m).trimesh for m in models], config)
+        template = Template(variant.category, mean.vertices, mean.faces, variant.name)
+        templates[template.key] = template
+        sources[template.key] = [m.name for m in models]
+    return templates, sources
+
+
 def save_templates(folder: Path, templates: dict[str, Template], info: dict) -> None:
     """``<category>.ply`` per template and ``templates.json`` (provenance, sizes). Other
     categories already in ``folder`` are kept, so one category can be rebuilt alone."""
@@ -183,7 +242,7 @@ def save_templates(folder: Path, templates: dict[str, Template], info: dict) -> 
         index["sources"] = {**previous.get("sources", {}), **info.get("sources", {})}
     except (OSError, ValueError, KeyError, TypeError, AttributeError):
         pass
-    for name, template in templates.items():
+    for name, template in templates.items():  # name: the template's key
         with atomic_write(folder / f"{name}.ply") as handle:
             handle.write(template.mesh.export(file_type="ply"))
         index["templates"][name] = {
@@ -198,7 +257,7 @@ def save_templates(folder: Path, templates: dict[str, Template], info: dict) -> 
 
 
 def load_templates(folder: Path | None = None) -> dict[str, Template]:
-    """Templates saved by ``save_templates`` (default: the shipped ones)."""
+    """Templates saved by ``save_templates`` (default: the shipped ones), by key."""
     folder = Path(folder) if folder is not None else SHIPPED_TEMPLATES
     try:
         index = json.loads((folder / INDEX).read_text())
@@ -211,7 +270,8 @@ def load_templates(folder: Path | None = None) -> dict[str, Template]:
     if not isinstance(entries, dict):
         raise ClutterShapeError(f"{folder / INDEX}: 'templates' must map categories to files")
     for name, entry in entries.items():
-        category_id(name)
+        category = template_category(name)
+        category_id(category)
         try:
             path = folder / entry["file"]
         except (KeyError, TypeError):
@@ -222,7 +282,9 @@ def load_templates(folder: Path | None = None) -> dict[str, Template]:
             raise ClutterShapeError(f"cannot read template {path}: {str(exc).splitlines()[0][:200]}") from None
         if len(mesh.faces) == 0:
             raise ClutterShapeError(f"template {path} has no triangles")
-        templates[name] = Template(name, np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.int64))
+        variant = name[len(category) + 1 :]
+        vertices, faces = np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.int64)
+        templates[name] = Template(category, vertices, faces, variant)
     return templates
 
 

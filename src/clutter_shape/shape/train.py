@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import trimesh
+from scipy.spatial import cKDTree
 
 from clutter_shape.errors import ClutterShapeError
 from clutter_shape.geometry.chamfer import chamfer_torch
@@ -55,24 +57,55 @@ def augment(
     return observed.astype(np.float32), truth.astype(np.float32)
 
 
+def nearest_templates(samples: list[ShapeSample], templates: dict[str, Template], points: int = 1024) -> list[str]:
+    """Per sample, the key of its category's template that its true shape is nearest to (each
+    template stretched per axis to the truth's box; chamfer both ways): the template training
+    pairs it with, the one the estimator's fit should pick. One template: its key."""
+    keys: dict[str, list[str]] = {}
+    for key, template in templates.items():
+        keys.setdefault(template.category, []).append(key)
+    clouds = {}
+    for key, template in templates.items():
+        if len(keys[template.category]) > 1:
+            surface = trimesh.sample.sample_surface(template.mesh, points, seed=0)[0]
+            clouds[key] = (surface - 0.5 * (surface.min(axis=0) + surface.max(axis=0))) / np.ptp(surface, axis=0)
+    chosen = []
+    for sample in samples:
+        options = keys.get(sample.category, [sample.category])
+        if len(options) == 1:
+            chosen.append(options[0])
+            continue
+        truth = sample.truth - 0.5 * (sample.truth.min(axis=0) + sample.truth.max(axis=0))
+        extent = np.ptp(sample.truth, axis=0)
+        tree = cKDTree(truth)
+        costs = []
+        for key in options:
+            stretched = clouds[key] * extent
+            cost = np.square(tree.query(stretched)[0]).mean() + np.square(cKDTree(stretched).query(truth)[0]).mean()
+            costs.append(cost)
+        chosen.append(options[int(np.argmin(costs))])
+    return chosen
+
+
 def batch_loss(
     network: ShapeRegressor,
     bank: TemplateBank,
-    categories: list[str],
+    keys: list[str],
     observed: torch.Tensor,
     truth: torch.Tensor,
     generator: torch.Generator | None,
 ) -> dict[str, torch.Tensor]:
-    """Per head, (B,) chamfer distance in cm^2 between the deformed template and the truth."""
+    """Per head, (B,) chamfer distance in cm^2 between the deformed template (``keys``: each
+    item's template) and the truth."""
     device = observed.device
-    template = torch.stack([bank.network_points[c] for c in categories]).to(device)
-    ids = torch.tensor([category_id(c) for c in categories], device=device)
+    template = torch.stack([bank.network_points[k] for k in keys]).to(device)
+    ids = torch.tensor([category_id(bank.category_of(k)) for k in keys], device=device)
     outputs = network(observed, template, ids)
     losses = {}
     for mode, (scale, surface) in outputs.items():
-        loss = observed.new_zeros(len(categories))
-        for name in dict.fromkeys(categories):
-            rows = torch.tensor([i for i, c in enumerate(categories) if c == name], device=device)
+        loss = observed.new_zeros(len(keys))
+        for name in dict.fromkeys(keys):
+            rows = torch.tensor([i for i, k in enumerate(keys) if k == name], device=device)
             predicted = deformed_samples(bank, name, scale[rows], surface[rows], generator)
             loss = loss.index_put((rows,), chamfer_torch(predicted * CM, truth[rows] * CM))
         losses[mode] = loss
@@ -80,9 +113,15 @@ def batch_loss(
 
 
 def validation_cd(
-    network: ShapeRegressor, bank: TemplateBank, samples: list[ShapeSample], points: int, device: str
+    network: ShapeRegressor,
+    bank: TemplateBank,
+    samples: list[ShapeSample],
+    keys: list[str],
+    points: int,
+    device: str,
 ) -> dict[str, float]:
-    """Mean chamfer distance (mm^2) per head, and of the undeformed template ("none")."""
+    """Mean chamfer distance (mm^2) per head, and of the undeformed template ("none"), each
+    sample on its template ``keys``."""
     totals = {mode: 0.0 for mode in (*LEARNT_MODES, "none")}
     with torch.no_grad():
         for start in range(0, len(samples), 64):
@@ -91,18 +130,18 @@ def validation_cd(
                 [fixed_count(s.observed, points, np.random.default_rng(i)) for i, s in enumerate(chunk)]
             )
             truth = np.stack([s.truth for s in chunk])
-            categories = [s.category for s in chunk]
+            chunk_keys = keys[start : start + 64]
             losses = batch_loss(
                 network,
                 bank,
-                categories,
+                chunk_keys,
                 torch.from_numpy(observed).to(device),
                 torch.from_numpy(truth).to(device),
                 None,
             )
             for mode, loss in losses.items():
                 totals[mode] += float(loss.sum()) * 100  # cm^2 -> mm^2
-            for i, name in enumerate(categories):
+            for i, name in enumerate(chunk_keys):
                 ones = torch.ones(1, 3, device=device)
                 plain = deformed_samples(bank, name, ones, torch.zeros(1, device=device))
                 totals["none"] += (
@@ -128,7 +167,7 @@ def train_shape(
     run.say(f"collecting instances of {len(run.train_dirs)} training and {len(run.val_dirs)} validation scenes ...")
     train_samples = load_shape_samples(run.train_dirs, train.min_points, progress)
     val_samples = load_shape_samples(run.val_dirs, train.min_points, progress)
-    missing = sorted({s.category for s in train_samples + val_samples} - set(templates))
+    missing = sorted({s.category for s in train_samples + val_samples} - {t.category for t in templates.values()})
     if missing:
         raise ClutterShapeError(
             f"no template for categories {', '.join(missing)}: build them with clutter-shape templates"
@@ -146,7 +185,13 @@ def train_shape(
     result = fit(run, [stage])
     trained = result.trained["regressor"]
     final = {key.removeprefix("val_"): value for key, value in trained.metrics.items()}
-    training = result.record("regressor", final_val_cd_mm2=final, train_instances=len(train_samples))
+    per_template = {key: hooks.train_keys.count(key) for key in sorted(set(hooks.train_keys))}
+    training = result.record(
+        "regressor",
+        final_val_cd_mm2=final,
+        train_instances=len(train_samples),
+        train_instances_per_template=per_template,
+    )
     save_shape_model(out, trained.network, config, templates, training)
     return training
 
@@ -164,6 +209,8 @@ class _ShapeHooks:
     ):
         self.train, self.config, self.templates = train, config, templates
         self.train_samples, self.val_samples = train_samples, val_samples
+        self.train_keys = nearest_templates(train_samples, templates)
+        self.val_keys = nearest_templates(val_samples, templates)
 
     def examples(self) -> int:
         return len(self.train_samples)
@@ -178,12 +225,15 @@ class _ShapeHooks:
         pairs = [augment(s, self.train, self.config.input_points, batch.rng) for s in chosen]
         observed = torch.from_numpy(np.stack([p[0] for p in pairs])).to(device)
         truth = torch.from_numpy(np.stack([p[1][: self.train.loss_points * 2] for p in pairs])).to(device)
-        per_head = batch_loss(network, self.bank, [s.category for s in chosen], observed, truth, batch.generator)
+        keys = [self.train_keys[i] for i in batch.indices]
+        per_head = batch_loss(network, self.bank, keys, observed, truth, batch.generator)
         loss = sum(value.mean() for value in per_head.values())
         return loss, {f"train_{mode}": float(value.mean().detach()) * 100 for mode, value in per_head.items()}
 
     def validate(self, network: ShapeRegressor) -> dict[str, float]:
-        metrics = validation_cd(network, self.bank, self.val_samples, self.config.input_points, self.train.device)
+        metrics = validation_cd(
+            network, self.bank, self.val_samples, self.val_keys, self.config.input_points, self.train.device
+        )
         return {f"val_{mode}": value for mode, value in metrics.items()}
 
     def summary(self, record: dict) -> str:

@@ -1,16 +1,19 @@
-"""Revolved convex-ish objects: cans, bottles (round or detergent-style) and markers.
+"""Revolved convex-ish objects: cans, bottles (round, detergent-style or trigger sprayers) and markers.
 
 Profiles are closed polygons in the (radius, height) half-plane, revolved about z by
 manifold3d. Detergent bottles extrude a superellipse footprint instead, grow a hull
-shoulder up to an off-centre neck and get a handle hole by boolean difference.
+shoulder up to an off-centre neck and get a handle hole by boolean difference; spray
+bottles put a trigger-sprayer head (hulls of a shroud, nozzle and trigger) on such a body.
 """
 
 from __future__ import annotations
 
 import numpy as np
+import trimesh
 from manifold3d import CrossSection, Manifold
 
-from clutter_shape.objects.procedural.geometry import box, difference, hull, revolve, superellipse, union
+from clutter_shape.objects.canonical import canonical_transform
+from clutter_shape.objects.procedural.geometry import box, difference, hull, revolve, superellipse, to_arrays, union
 
 
 def make_can(p: dict[str, float], rng: np.random.Generator) -> tuple[Manifold, None]:
@@ -63,22 +66,17 @@ def _round_profile(p: dict[str, float]) -> tuple[np.ndarray, np.ndarray]:
     return r, z
 
 
-def make_bottle(p: dict[str, float], rng: np.random.Generator) -> tuple[Manifold, None]:
-    """A round bottle (revolved, then squeezed in y by ``depth_ratio``) or, with ``flat``,
-    a detergent bottle: superellipse body, hull shoulder, neck towards -x and, with
-    ``handle``, a hole through the upper body near +x that leaves a grip bar."""
-    depth_ratio = p["depth_ratio"]
-    if round(p["flat"]) == 0:
-        return revolve(*_round_profile(p)).scale((1.0, depth_ratio, 1.0)), None
+def _flat_body(p: dict[str, float]) -> tuple[Manifold, float, float, float, float]:
+    """A superellipse body and hull shoulder up to a collar around the neck at (-offset, 0):
+    (solid, a, b, offset, neck radius). The body is one convex hull (a superellipse with
+    exponent >= 2 is convex), so it has no coplanar side faces; the collar is 15 % wider
+    than the neck so the neck's cylinder never runs along a hull edge."""
     a = p["body_radius"]
-    b = a * depth_ratio
-    hb, hs, hn, hc = p["body_height"], p["shoulder_height"], p["neck_height"], p["cap_height"]
+    b = a * p["depth_ratio"]
+    hb, hs = p["body_height"], p["shoulder_height"]
     rn = min(p["neck_radius"], 0.6 * b)
     offset = min(p["neck_offset"] * a, a - rn - 0.004)
     footprint = superellipse(a, b, p["squareness"])
-    # Body and shoulder in one convex hull (a superellipse with exponent >= 2 is convex):
-    # no boolean, so no coplanar side faces. The collar at the top is 15 % wider than the
-    # neck so the neck's cylinder never runs along a hull edge.
     angles = np.linspace(0.0, 2 * np.pi, 32, endpoint=False)
     collar = 1.15 * rn * np.column_stack([np.cos(angles), np.sin(angles)]) + [-offset, 0.0]
     n_foot, n_collar = len(footprint), len(collar)
@@ -91,6 +89,14 @@ def make_bottle(p: dict[str, float], rng: np.random.Generator) -> tuple[Manifold
             ]
         )
     )
+    return body, a, b, offset, rn
+
+
+def _detergent(p: dict[str, float]) -> Manifold:
+    """Flat body, capped neck towards -x and, with ``handle``, a hole through the upper body
+    near +x that leaves a grip bar."""
+    body, a, b, offset, rn = _flat_body(p)
+    hb, hs, hn, hc = p["body_height"], p["shoulder_height"], p["neck_height"], p["cap_height"]
     rc = rn + p["cap_flare"]
     r = np.array([0.0, rn, rn, rc, rc, rc - 0.001, 0.0])
     z0 = hb + hs - 0.002
@@ -113,7 +119,78 @@ def make_bottle(p: dict[str, float], rng: np.random.Generator) -> tuple[Manifold
             )
             hole = Manifold.extrude(slot, 4 * b).translate((0.0, 0.0, -2 * b)).rotate((90.0, 0.0, 0.0))
             solid = difference(solid, hole)
-    return solid, None
+    return solid
+
+
+def _sprayer(p: dict[str, float]) -> Manifold:
+    """Flat body, a short neck and a trigger-sprayer head: a shroud over the neck that reaches
+    ``head_length`` forward and slopes down to a square nozzle, and a trigger hanging in
+    front of the neck. The head points along -x (the body's wide axis, the side of the
+    neck offset) or, with ``nozzle_axis``, along -y (out of the wide face); the solid is
+    then turned into the canonical frame (the footprint rule), because the head can make
+    the footprint longer across the body than along it."""
+    body, _, _, offset, rn = _flat_body(p)
+    hb, hs, hn = p["body_height"], p["shoulder_height"], p["neck_height"]
+    length, height, width = p["head_length"], p["head_height"], p["head_width"]
+    z0 = hb + hs - 0.002
+    neck = revolve(np.array([0.0, rn, rn, 0.0]), np.array([z0, z0, z0 + hn + 0.002, z0 + hn + 0.002]))
+    top = z0 + hn
+    back = 1.2 * rn
+    nose = 0.55 * height  # the shroud's height at the nozzle end
+    half = 0.5 * width
+    # Head in its own frame: u forward (nozzle), v across, z up; the neck axis at u = v = 0.
+    shroud = np.array(
+        [
+            [u, v, z]
+            for u, zs in ((-back, (top, top + height)), (length, (top + height - nose, top + height)))
+            for v in (-half, half)
+            for z in zs
+        ]
+    )
+    nozzle = np.array(
+        [
+            [length + 0.008, v, z]
+            for v in (-0.3 * half, 0.3 * half)
+            for z in (top + height - 0.6 * nose, top + height - 0.1 * nose)
+        ]
+    )
+    head = hull(np.concatenate([shroud, nozzle]))
+    trigger_u = rn + 0.004
+    trigger = hull(
+        np.array(
+            [
+                [u, v, z]
+                for u, z in (
+                    (trigger_u, top + 0.002),
+                    (trigger_u + 0.35 * length, top + height - nose + 0.002),
+                    (trigger_u + 0.006, top - p["trigger_length"]),
+                    (trigger_u + 0.016, top - p["trigger_length"]),
+                )
+                for v in (-0.35 * half, 0.35 * half)
+            ]
+        )
+    )
+    turn = 90.0 if round(p["nozzle_axis"]) == 1 else 0.0
+    head = union(head, trigger).rotate((0.0, 0.0, 180.0 + turn)).translate((-offset, 0.0, 0.0))
+    solid = union(body, neck, head)
+    return solid.rotate((0.0, 0.0, _footprint_angle(solid)))
+
+
+def _footprint_angle(solid: Manifold) -> float:
+    """Degrees about z that put the solid's footprint long side along x and its reach
+    towards +x (``canonical_transform``'s footprint rule)."""
+    vertices, faces = to_arrays(solid)
+    rotation = canonical_transform(trimesh.Trimesh(vertices, faces, process=False))[:3, :3]
+    return float(np.degrees(np.arctan2(rotation[1, 0], rotation[0, 0])))
+
+
+def make_bottle(p: dict[str, float], rng: np.random.Generator) -> tuple[Manifold, None]:
+    """By ``style``: 0 a round bottle (revolved, then squeezed in y by ``depth_ratio``),
+    1 a detergent bottle (``_detergent``), 2 a trigger-spray bottle (``_sprayer``)."""
+    style = round(p["style"])
+    if style == 0:
+        return revolve(*_round_profile(p)).scale((1.0, p["depth_ratio"], 1.0)), None
+    return (_detergent(p) if style == 1 else _sprayer(p)), None
 
 
 def make_marker(p: dict[str, float], rng: np.random.Generator) -> tuple[Manifold, None]:
