@@ -1,6 +1,7 @@
 """Time of `clutter-shape estimate` per object and per scene (ground-truth segmentation, known pose).
 
     python benchmarks/estimate.py data/test_hard [--model FILE] [--scenes 10] [--deform full] [--refine-steps 8]
+    python benchmarks/estimate.py data/test_hard --no-variants   # main templates only: the variants' cost
 
 For each scene the instances are taken from the ground-truth masks of the fused cloud
 (read + fuse is timed apart, as `segment` does it too), then each is estimated as the command
@@ -36,10 +37,15 @@ def main() -> None:
     parser.add_argument("--deform", default="full", choices=("full", "scale", "surface", "none"))
     parser.add_argument("--refine-steps", type=int, default=EstimateConfig().refine.steps)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--no-variants", action="store_true", help="deform only each category's main template")
     args = parser.parse_args()
 
     defaults = EstimateConfig()
-    config = replace(defaults, refine=replace(defaults.refine, steps=args.refine_steps))
+    config = replace(
+        defaults,
+        refine=replace(defaults.refine, steps=args.refine_steps),
+        choice=replace(defaults.choice, variants=not args.no_variants),
+    )
     estimator = ShapeEstimator(args.model, args.deform, config, device=args.device)
     dirs = scene_dirs(args.split)[: args.scenes + 1]
     if len(dirs) < 2:
