@@ -34,8 +34,8 @@ def procedural_kinds(split_dir: Path) -> dict[str, str]:
         params = (model.get("procedural") or {}).get("params")
         if params is None:
             continue
-        own = [v for v in variants if v.category == model["category"] and params.get(v.parameter) == v.value]
-        kinds[model["name"]] = f"{own[0].category}.{own[0].name}" if own else model["category"]
+        own = [v.key for v in variants if v.matches(model["category"], params)]
+        kinds[model["name"]] = own[0] if own else model["category"]
     return kinds
 
 

@@ -58,7 +58,7 @@ def main() -> None:
     parser.add_argument("--points", type=int, default=4096)
     parser.add_argument("--by", help="a procedural parameter: one row per template and value of it")
     args = parser.parse_args()
-    own = {f"{v.category}.{v.name}": (v.parameter, v.value) for v in TemplateConfig().variants}
+    variants = TemplateConfig().variants
     templates = load_templates(args.templates)
     wanted = args.categories.split(",") if args.categories else list(CATEGORY_NAMES)
     keys = {c: [k for k, t in sorted(templates.items()) if t.category == c] for c in wanted}
@@ -83,7 +83,7 @@ def main() -> None:
             rows[key + group].append(per_key[-1])
         if len(per_key) > 1:
             nearest = keys[model.category][int(np.argmin([v[0] for v in per_key]))]
-            mine = [k for k, (name, value) in own.items() if k in keys[model.category] and params.get(name) == value]
+            mine = [v.key for v in variants if v.key in keys[model.category] and v.matches(model.category, params)]
             nearest_is_own[f"{model.category}, nearest{group}"].append(nearest == (mine[0] if mine else model.category))
             rows[f"{model.category}, nearest{group}"].append([min(v[0] for v in per_key)] + [np.nan] * (len(TURNS) - 1))
     print(f"library {library.name}, {args.split} models; chamfer distance (mm^2) of the boxed template")

@@ -21,6 +21,15 @@ class TemplateVariant:
     parameter: str
     value: float
 
+    @property
+    def key(self) -> str:
+        """The variant's template key, ``<category>.<name>``."""
+        return f"{self.category}.{self.name}"
+
+    def matches(self, category: str, params: dict[str, float] | None) -> bool:
+        """Whether a model of ``category`` with these procedural parameters is of this kind."""
+        return category == self.category and params is not None and params.get(self.parameter) == self.value
+
 
 @dataclass(frozen=True)
 class TemplateConfig:

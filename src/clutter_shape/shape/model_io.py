@@ -9,14 +9,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from clutter_shape.errors import ClutterShapeError
 from clutter_shape.objects.categories import CATEGORY_NAMES
 from clutter_shape.shape.config import RegressorConfig
 from clutter_shape.shape.regressor import ShapeRegressor, TemplateBank
-from clutter_shape.shape.templates import Template, template_category
+from clutter_shape.shape.templates import Template, template_from_key
 from clutter_shape.torch_io import check_device, cpu_state, read_model_file, save_torch
 
 FORMAT = "clutter-shape-shape/1"
@@ -61,12 +60,7 @@ def load_shape_model(path: Path | None = None, device: str = "cpu") -> ShapeMode
     try:
         config = RegressorConfig.from_json(payload["config"])
         templates = {
-            name: Template(
-                template_category(name),
-                entry["vertices"].numpy().astype(np.float32),
-                entry["faces"].numpy().astype(np.int64),
-                name[len(template_category(name)) + 1 :],
-            )
+            name: template_from_key(name, entry["vertices"].numpy(), entry["faces"].numpy())
             for name, entry in payload["templates"].items()
         }
         network = ShapeRegressor(config, len(categories))

@@ -57,6 +57,14 @@ def template_category(key: str) -> str:
     return key.split(VARIANT_SEPARATOR, 1)[0]
 
 
+def template_from_key(key: str, vertices: np.ndarray, faces: np.ndarray) -> Template:
+    """The template stored under ``key`` (``<category>[.<variant>]``), with its category
+    checked against the known ones."""
+    category, _, variant = key.partition(VARIANT_SEPARATOR)
+    category_id(category)
+    return Template(category, np.asarray(vertices, np.float32), np.asarray(faces, np.int64), variant)
+
+
 @dataclass(frozen=True, eq=False)
 class Template:
     """A category's template mesh in the canonical frame (metres)."""
@@ -197,10 +205,9 @@ def variant_models(library: ObjectLibrary, variant: TemplateVariant) -> list:
     return [
         m
         for m in library.models
-        if m.category == variant.category
-        and m.split in ("train", "both")
+        if m.split in ("train", "both")
         and m.procedural is not None
-        and m.procedural.params.get(variant.parameter) == variant.value
+        and variant.matches(m.category, m.procedural.params)
     ]
 
 
@@ -221,7 +228,7 @@ def build_variant_templates(
         models = variant_models(library, variant)
         if not models:
             raise ClutterShapeError(
-                f"template variant {variant.category}.{variant.name}: no procedural training model has "
+                f"template variant {variant.key}: no procedural training model has "
                 f"{variant.parameter} = {variant.value:g}"
             )
         mean = build_template(variant.category, [library.mesh(m).trimesh for m in models], config)
@@ -270,8 +277,7 @@ def load_templates(folder: Path | None = None) -> dict[str, Template]:
     if not isinstance(entries, dict):
         raise ClutterShapeError(f"{folder / INDEX}: 'templates' must map categories to files")
     for name, entry in entries.items():
-        category = template_category(name)
-        category_id(category)
+        category_id(template_category(name))
         try:
             path = folder / entry["file"]
         except (KeyError, TypeError):
@@ -282,9 +288,7 @@ def load_templates(folder: Path | None = None) -> dict[str, Template]:
             raise ClutterShapeError(f"cannot read template {path}: {str(exc).splitlines()[0][:200]}") from None
         if len(mesh.faces) == 0:
             raise ClutterShapeError(f"template {path} has no triangles")
-        variant = name[len(category) + 1 :]
-        vertices, faces = np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.int64)
-        templates[name] = Template(category, vertices, faces, variant)
+        templates[name] = template_from_key(name, mesh.vertices, mesh.faces)
     return templates
 
 
