@@ -1,7 +1,7 @@
 """How often a point model's proposal refiner names the category of a whole ground-truth
 object, and what it takes each category for.
 
-    python benchmarks/refiner_accuracy.py data/val data_unseen/val --model old.pt --model new.pt
+    python benchmarks/refiner_accuracy.py data/val data_unseen/val --model old.pt --model new.pt [--views 1 --views 8]
 
 Every object of a split's fused clouds with at least 30 points is one proposal (its exact
 points, sampled as `segment` samples a proposal's), so the figure measures
@@ -34,14 +34,18 @@ def objects(split: Path, min_points: int = 30) -> list[tuple[np.ndarray, list[np
     return found
 
 
-def confusion(model_path: Path, found: list[tuple[np.ndarray, list[np.ndarray], list[int]]]) -> np.ndarray:
-    """(c, c) counts, rows the true category, columns the refiner's argmax."""
+def confusion(
+    model_path: Path, found: list[tuple[np.ndarray, list[np.ndarray], list[int]]], views: int | None = None
+) -> np.ndarray:
+    """(c, c) counts, rows the true category, columns the refiner's argmax, each object scored
+    in ``views`` views (default: the model's ``GroupingConfig.refiner_views``)."""
     model = load_model(model_path)
     if model.refiner is None:
         raise SystemExit(f"{model_path}: this point model has no refiner")
     counts = np.zeros((len(CATEGORY_NAMES), len(CATEGORY_NAMES)), int)
     for points, members, categories in found:
-        probabilities, _ = score_proposals(model.refiner, points, members, model.config.refine.points, "cpu")
+        views = model.config.grouping.refiner_views if views is None else views
+        probabilities, _ = score_proposals(model.refiner, points, members, model.config.refine.points, "cpu", views)
         np.add.at(counts, (np.asarray(categories, int), probabilities.argmax(axis=1)), 1)
     return counts
 
@@ -50,19 +54,23 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("splits", type=Path, nargs="+", help="split folders (scenes with masks)")
     parser.add_argument("--model", type=Path, action="append", help="point model files (default: the shipped one)")
+    parser.add_argument(
+        "--views", type=int, action="append", help="refiner views to score each object in (default: each model's)"
+    )
     args = parser.parse_args()
     models = args.model or [SHIPPED_POINT_MODEL]
     for split in args.splits:
         found = objects(split)
         print(f"{split}: {sum(len(c) for _, _, c in found)} objects")
         for model_path in models:
-            counts = confusion(model_path, found)
-            accuracy = 100 * np.trace(counts) / max(counts.sum(), 1)
-            print(f"  {model_path}: {accuracy:.1f}% named right")
-            for name, row in zip(CATEGORY_NAMES, counts, strict=True):
-                if row.sum():
-                    taken = ", ".join(f"{CATEGORY_NAMES[j]} {row[j]}" for j in np.argsort(-row)[:3] if row[j])
-                    print(f"    {name:9s} {100 * row[CATEGORY_NAMES.index(name)] / row.sum():5.1f}%  ({taken})")
+            for views in args.views or [None]:
+                counts = confusion(model_path, found, views)
+                accuracy = 100 * np.trace(counts) / max(counts.sum(), 1)
+                print(f"  {model_path}{'' if views is None else f' ({views} views)'}: {accuracy:.1f}% named right")
+                for name, row in zip(CATEGORY_NAMES, counts, strict=True):
+                    if row.sum():
+                        taken = ", ".join(f"{CATEGORY_NAMES[j]} {row[j]}" for j in np.argsort(-row)[:3] if row[j])
+                        print(f"    {name:9s} {100 * row[CATEGORY_NAMES.index(name)] / row.sum():5.1f}%  ({taken})")
 
 
 if __name__ == "__main__":

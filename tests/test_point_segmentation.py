@@ -145,12 +145,14 @@ def test_training_runs_validates_and_resumes(tiny_dataset, tmp_path):
     assert model.config.network == SMALL.network and model.config.refine == SMALL.refine
     assert model.training["train_scenes"] == 2 and model.refiner is not None
     # The grouping is the best of the grid on the validation scene, and ships in the model.
-    # Then other scales of the grid are tried with it, then the semantic weight.
+    # Then other scales of the grid are tried with it, then the semantic weight, then the
+    # refiner's views.
     tried = model.training["grouping_tuning"]
     rank = lambda r: (r["mAP"], r["AP50"])  # noqa: E731
     grouping_rows = [r for r in tried.values() if "semantic_weight" not in r and "more_scales" not in r]
     scale_rows = [r for r in tried.values() if "semantic_weight" not in r and "more_scales" in r]
-    weight_rows = [r for r in tried.values() if "semantic_weight" in r]
+    weight_rows = [r for r in tried.values() if "semantic_weight" in r and "refiner_views" not in r]
+    view_rows = [r for r in tried.values() if "refiner_views" in r]
     assert len(grouping_rows) == 4 and [r["semantic_weight"] for r in weight_rows] == [0.0, 0.25, 0.5]
     best = max(grouping_rows, key=rank)
     chosen = model.config.grouping
@@ -171,7 +173,11 @@ def test_training_runs_validates_and_resumes(tiny_dataset, tmp_path):
     assert all(tuple(map(tuple, r.get("more_scales", ()))) == chosen.more_scales for r in weight_rows)
     weighed = max(weight_rows, key=rank)
     assert chosen.semantic_weight == weighed["semantic_weight"]
-    assert model.training["final_val"]["mAP"] == weighed["mAP"]
+    assert [r["refiner_views"] for r in view_rows] == list(grid.refiner_views)
+    assert all(r["semantic_weight"] == chosen.semantic_weight for r in view_rows)
+    viewed = max(view_rows, key=rank)
+    assert chosen.refiner_views == viewed["refiner_views"]
+    assert model.training["final_val"]["mAP"] == viewed["mAP"]
     # The same seed reproduces the weights; a rerun resumes from the last checkpoint.
     second = train_point_segmentation(tiny_dataset, tmp_path / "b.pt", config, SMALL, progress=False, tuning=grid)
     again = load_model(tmp_path / "b.pt").network
@@ -387,6 +393,35 @@ def test_model_files_from_before_the_blend_keep_the_refiner_alone():
     assert PointSegConfig.from_json(data).grouping.semantic_weight == 0.0
 
 
+def test_model_files_from_before_the_refiner_views_score_one_view():
+    data = PointSegConfig().to_json()
+    del data["grouping"]["refiner_views"]
+    assert PointSegConfig.from_json(data).grouping.refiner_views == 1
+
+
+def test_refiner_views_average_turned_samples_and_one_view_is_unchanged():
+    from clutter_shape.segmentation.refine import ProposalNet, score_proposals, view_transform
+
+    torch.manual_seed(0)
+    network = ProposalNet(11, 32).eval()
+    rng = np.random.default_rng(3)
+    points = rng.normal(scale=0.03, size=(400, 3)) + np.array([0.1, 0.0, 0.05])
+    proposals = [np.arange(0, 200), np.arange(150, 400), np.arange(10, 60)]
+    one = score_proposals(network, points, proposals, 64, "cpu")
+    first = score_proposals(network, points, proposals, 64, "cpu", views=1)
+    assert all(np.array_equal(a, b) for a, b in zip(one, first, strict=True))
+    eight_probabilities, eight_iou = score_proposals(network, points, proposals, 64, "cpu", views=8)
+    assert eight_probabilities.shape == (3, 11) and eight_iou.shape == (3,)
+    assert np.allclose(eight_probabilities.sum(axis=1), 1.0, atol=1e-5)
+    assert not np.allclose(eight_probabilities, one[0])
+    # The views are rigid turns (and mirrors) about z: they keep lengths and the height.
+    for view in range(8):
+        turn = view_transform(view, 8)
+        assert np.allclose(turn @ turn.T, np.eye(3)) and np.allclose(turn[2], [0, 0, 1])
+    assert np.array_equal(view_transform(0, 8), np.eye(3))
+    assert np.linalg.det(view_transform(1, 8)) < 0 < np.linalg.det(view_transform(2, 8))
+
+
 def test_more_scales_survive_the_model_file_and_older_files_have_none():
     from dataclasses import replace
 
@@ -417,6 +452,8 @@ def test_the_semantic_weight_renames_and_rescores_proposals(ten_object_scene):
         (["--method", "rgb", "--semantic-weight", "0.5"], "belongs to --method point"),
         (["--method", "point", "--semantic-weight", "1.5"], "must lie in 0..1"),
         (["--method", "rgb", "--scales", "5/10"], "belongs to --method point"),
+        (["--method", "rgb", "--refiner-views", "8"], "belongs to --method point"),
+        (["--method", "point", "--refiner-views", "0"], "must lie in 1..64"),
         (["--method", "point", "--scales", "5"], "LINK/SHIFT pairs"),
         (["--method", "point", "--scales", "5/x,4/20"], "LINK/SHIFT pairs"),
         (["--method", "point", "--scales", "5/0"], "LINK/SHIFT pairs"),

@@ -51,6 +51,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="point: the grouping's link radius and shift tolerance in mm, e.g. 5/10 or 5/10,4/20,5/7.5 (the first "
         "pair, then more scales whose proposals join it; default: the model's, tuned on validation)",
     )
+    parser.add_argument(
+        "--refiner-views",
+        type=int,
+        metavar="N",
+        help="point: score each proposal in N turned views and average them, 1..64 (default: the model's, tuned "
+        "on validation)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(run=run)
 
@@ -93,6 +100,8 @@ def _segmenter(
     point = PointSegmenter(args.model, args.device)
     if args.semantic_weight is not None:
         point = point.with_grouping(semantic_weight=args.semantic_weight)
+    if args.refiner_views is not None:
+        point = point.with_grouping(refiner_views=args.refiner_views)
     if scales is not None:
         (link, shift), *more = scales
         point = point.with_grouping(link_radius=link, shift_tolerance=shift, more_scales=tuple(more))
@@ -104,8 +113,11 @@ def run(args: argparse.Namespace) -> int:
         raise ClutterShapeError("--merge-categories belongs to --method rgb")
     if args.semantic_weight is not None and args.method != "point":
         raise ClutterShapeError("--semantic-weight belongs to --method point")
-    if args.scales is not None and args.method != "point":
-        raise ClutterShapeError("--scales belongs to --method point")
+    for given, flag in ((args.scales, "--scales"), (args.refiner_views, "--refiner-views")):
+        if given is not None and args.method != "point":
+            raise ClutterShapeError(f"{flag} belongs to --method point")
+    if args.refiner_views is not None and not 1 <= args.refiner_views <= 64:
+        raise ClutterShapeError(f"--refiner-views must lie in 1..64, not {args.refiner_views}")
     scales = None if args.scales is None else _scales(args.scales)  # checked before anything is written
     if args.semantic_weight is not None and not 0.0 <= args.semantic_weight <= 1.0:
         raise ClutterShapeError(f"--semantic-weight must lie in 0..1, not {args.semantic_weight:g}")

@@ -65,6 +65,11 @@ class GroupingConfig:
     validation mAP from 45.7 to 48.2 (`data/val`) and from 23.8 to 24.3 (`data_unseen/val`,
     40 scenes). Tuned per model (``GroupingTuningConfig.semantic_weights``): the two models
     since, whose refiners learnt from twice the objects, chose 0."""
+    refiner_views: int = 1
+    """With a refiner, each proposal is scored in this many views (other point samples,
+    turned about z and mirrored) and the answers averaged (``refine.score_proposals``).
+    Tuned per model (``GroupingTuningConfig.refiner_views``); files written before it
+    score one view."""
 
 
 @dataclass(frozen=True)
@@ -115,6 +120,8 @@ class GroupingTuningConfig:
     semantic_weights: tuple[float, ...] = (0.0, 0.25, 0.5)
     """Tried at the chosen grouping (the blend changes only names and scores, not the
     proposals)."""
+    refiner_views: tuple[int, ...] = (1, 8)
+    """``GroupingConfig.refiner_views`` tried last, at the chosen grouping and weight."""
 
 
 @dataclass(frozen=True)
@@ -155,6 +162,7 @@ class PointSegConfig:
         grouping["more_scales"] = tuple(tuple(pair) for pair in grouping.get("more_scales", ()))
         # Files written before the blend named proposals by the refiner alone: they keep doing so.
         grouping.setdefault("semantic_weight", 0.0)
+        grouping.setdefault("refiner_views", 1)
         return cls(
             network=PointNetConfig(**tuples(data["network"])),
             grouping=GroupingConfig(**grouping),

@@ -56,7 +56,9 @@ def instances_from_outputs(
     found = proposals(points, offsets, probabilities, config.grouping)
     if refiner is not None and found:
         members = [m for _, _, m in found]
-        refined, iou = score_proposals(refiner, points, members, config.refine.points, device)
+        refined, iou = score_proposals(
+            refiner, points, members, config.refine.points, device, config.grouping.refiner_views
+        )
         semantic = np.stack([probabilities[m].mean(axis=0) for m in members])
         blended = blend_categories(refined, semantic, config.grouping.semantic_weight)
         best = blended.argmax(axis=1)

@@ -159,15 +159,35 @@ def train_refiner(
     return network.eval()
 
 
+def view_transform(view: int, views: int) -> np.ndarray:
+    """The 3x3 turn of test view ``view`` of ``views``: about z by 2 pi view / views, and
+    mirrored in x on odd views (the two augmentations training draws at random); view 0 is
+    the identity."""
+    transform = rotation_z(2 * np.pi * view / views)
+    return MIRROR_X @ transform if view % 2 else transform
+
+
 @torch.no_grad()
 def score_proposals(
-    network: ProposalNet, points: np.ndarray, proposals: list[np.ndarray], count: int, device: str
+    network: ProposalNet, points: np.ndarray, proposals: list[np.ndarray], count: int, device: str, views: int = 1
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Category probabilities (m, c) and predicted IoU (m,) of each proposal (index arrays into points)."""
+    """Category probabilities (m, c) and predicted IoU (m,) of each proposal (index arrays into points).
+
+    With ``views`` > 1 each proposal is scored in that many views (another sample of its
+    points, turned about z and mirrored as ``view_transform`` says) and the probabilities
+    and IoU are averaged: the refiner learnt with random turns, so one view's answer on an
+    unseen shape depends on how the object happens to lie. The first view is the one-view
+    answer's input, unchanged."""
     num_categories = network.category.out_features
     if not proposals:
         return np.zeros((0, num_categories), np.float32), np.zeros(0, np.float32)
     rng = np.random.default_rng(0)
-    features = torch.from_numpy(np.stack([proposal_features(points[p], count, rng) for p in proposals])).to(device)
-    logits, iou = network(features)
-    return torch.softmax(logits, dim=1).cpu().numpy(), iou.cpu().numpy()
+    stacked = []
+    for view in range(views):
+        features = np.stack([proposal_features(points[p], count, rng) for p in proposals])
+        if view:
+            features[:, :, :3] = features[:, :, :3] @ view_transform(view, views).T.astype(np.float32)
+        stacked.append(features)
+    logits, iou = network(torch.from_numpy(np.concatenate(stacked)).to(device))
+    probabilities = torch.softmax(logits, dim=1).reshape(views, len(proposals), num_categories).mean(dim=0)
+    return probabilities.cpu().numpy(), iou.reshape(views, len(proposals)).mean(dim=0).cpu().numpy()

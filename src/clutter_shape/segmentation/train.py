@@ -153,7 +153,9 @@ def grouping_name(settings: dict) -> str:
     )
     key += "".join(f" + {1000 * link:g}/{1000 * shift:g} mm" for link, shift in settings.get("more_scales", ()))
     weight = settings.get("semantic_weight")
-    return key if weight is None else f"{key}, semantic weight {weight:g}"
+    key = key if weight is None else f"{key}, semantic weight {weight:g}"
+    views = settings.get("refiner_views")
+    return key if views is None else f"{key}, {views} refiner views"
 
 
 def tune_grouping(
@@ -167,8 +169,8 @@ def tune_grouping(
 ) -> tuple[dict, dict]:
     """The link radius, shift tolerance and minimum proposal size of ``grid`` with the best
     mean mAP (then AP50) over the validation ``sets`` (the network runs once per scene), then
-    (with a refiner) more scales added to it greedily and the semantic weight at that
-    grouping. Returns the chosen grouping settings and the mAP and AP50 of every combination
+    (with a refiner) more scales added to it greedily, then the semantic weight and the
+    refiner's views at that grouping. Returns the chosen grouping settings and the mAP and AP50 of every combination
     tried (with the mAP of each set), each under its ``grouping_name``."""
     outputs = [validation_outputs(network, items, device) for items in sets]
     results = {}
@@ -189,6 +191,8 @@ def tune_grouping(
         best = _add_scales(best, singles, grid, score)
     if refiner is not None and grid.semantic_weights:
         best = max((score({**best[1], "semantic_weight": w}) for w in grid.semantic_weights), key=lambda row: row[0])
+    if refiner is not None and grid.refiner_views:
+        best = max((score({**best[1], "refiner_views": v}) for v in grid.refiner_views), key=lambda row: row[0])
     return dict(best[1]), results
 
 
@@ -345,7 +349,8 @@ class _PointHooks:
     def tune(self, result: Fit) -> dict:
         run, trained = result.run, result.trained["backbone"]
         run.say(
-            "tuning the grouping (link, shift, minimum size, then more scales and the semantic weight) "
+            "tuning the grouping (link, shift, minimum size, then more scales, the semantic weight and the "
+            "refiner views) "
             "on the validation scenes ..."
         )
         best, tuning = tune_grouping(
