@@ -111,9 +111,12 @@ def _segmenter(
 def run(args: argparse.Namespace) -> int:
     if args.merge_categories is not None and args.method != "rgb":
         raise ClutterShapeError("--merge-categories belongs to --method rgb")
-    if args.semantic_weight is not None and args.method != "point":
-        raise ClutterShapeError("--semantic-weight belongs to --method point")
-    for given, flag in ((args.scales, "--scales"), (args.refiner_views, "--refiner-views")):
+    point_options = (
+        (args.semantic_weight, "--semantic-weight"),
+        (args.scales, "--scales"),
+        (args.refiner_views, "--refiner-views"),
+    )
+    for given, flag in point_options:
         if given is not None and args.method != "point":
             raise ClutterShapeError(f"{flag} belongs to --method point")
     if args.refiner_views is not None and not 1 <= args.refiner_views <= 64:

@@ -189,10 +189,11 @@ def tune_grouping(
     best = max(singles, key=lambda row: row[0])
     if refiner is not None and grid.max_scales > 1:
         best = _add_scales(best, singles, grid, score)
-    if refiner is not None and grid.semantic_weights:
-        best = max((score({**best[1], "semantic_weight": w}) for w in grid.semantic_weights), key=lambda row: row[0])
-    if refiner is not None and grid.refiner_views:
-        best = max((score({**best[1], "refiner_views": v}) for v in grid.refiner_views), key=lambda row: row[0])
+    # The last stages change only the proposals' names and scores: each tries its values at
+    # the grouping chosen so far.
+    for name, values in (("semantic_weight", grid.semantic_weights), ("refiner_views", grid.refiner_views)):
+        if refiner is not None and values:
+            best = max((score({**best[1], name: v}) for v in values), key=lambda row: row[0])
     return dict(best[1]), results
 
 

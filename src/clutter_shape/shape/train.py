@@ -13,7 +13,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from clutter_shape.errors import ClutterShapeError
-from clutter_shape.geometry.chamfer import chamfer_torch
+from clutter_shape.geometry.chamfer import chamfer_distance, chamfer_torch
 from clutter_shape.geometry.transforms import rotation_z
 from clutter_shape.objects.categories import CATEGORY_NAMES, category_id, get_category
 from clutter_shape.objects.deformation import Deformation, deform_points
@@ -81,8 +81,7 @@ def nearest_templates(samples: list[ShapeSample], templates: dict[str, Template]
         costs = []
         for key in options:
             stretched = clouds[key] * extent
-            cost = np.square(tree.query(stretched)[0]).mean() + np.square(cKDTree(stretched).query(truth)[0]).mean()
-            costs.append(cost)
+            costs.append(chamfer_distance(stretched, truth, tree_b=tree))
         chosen.append(options[int(np.argmin(costs))])
     return chosen
 
