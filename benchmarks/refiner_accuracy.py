@@ -2,6 +2,13 @@
 object, and what it takes each category for.
 
     python benchmarks/refiner_accuracy.py data/val data_unseen/val --model old.pt --model new.pt [--views 1 --views 8]
+    python benchmarks/refiner_accuracy.py data/val data_unseen/val --train data/train --train data_more/train \
+        --local-geometry 0 --local-geometry 16
+
+With ``--train``, refiners are trained alone first, as `train segmentation --method point`
+trains its refiner (the ground-truth objects of the first 300 scenes of each split, the
+default `RefineConfig` but for ``--local-geometry``), and scored like model files: an
+ablation of the refiner that does not need a backbone.
 
 Every object of a split's fused clouds with at least 30 points is one proposal (its exact
 points, sampled as `segment` samples a proposal's), so the figure measures
@@ -12,14 +19,16 @@ refiner trained on more objects (`train segmentation --refine-also`).
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from clutter_shape.dataset.reader import scene_dirs
 from clutter_shape.objects.categories import CATEGORY_NAMES
+from clutter_shape.segmentation.config import GroupingConfig, RefineConfig, TrainConfig
 from clutter_shape.segmentation.model_io import SHIPPED_POINT_MODEL, load_model
-from clutter_shape.segmentation.refine import score_proposals
+from clutter_shape.segmentation.refine import ProposalExamples, ProposalNet, score_proposals, train_refiner
 from clutter_shape.segmentation.samples import load_samples
 
 
@@ -35,19 +44,32 @@ def objects(split: Path, min_points: int = 30) -> list[tuple[np.ndarray, list[np
 
 
 def confusion(
-    model_path: Path, found: list[tuple[np.ndarray, list[np.ndarray], list[int]]], views: int | None = None
+    refiner: ProposalNet, count: int, found: list[tuple[np.ndarray, list[np.ndarray], list[int]]], views: int
 ) -> np.ndarray:
-    """(c, c) counts, rows the true category, columns the refiner's argmax, each object scored
-    in ``views`` views (default: the model's ``GroupingConfig.refiner_views``)."""
-    model = load_model(model_path)
-    if model.refiner is None:
-        raise SystemExit(f"{model_path}: this point model has no refiner")
+    """(c, c) counts, rows the true category, columns the refiner's argmax, each object
+    sampled at ``count`` points and scored in ``views`` views."""
     counts = np.zeros((len(CATEGORY_NAMES), len(CATEGORY_NAMES)), int)
     for points, members, categories in found:
-        views = model.config.grouping.refiner_views if views is None else views
-        probabilities, _ = score_proposals(model.refiner, points, members, model.config.refine.points, "cpu", views)
+        probabilities, _ = score_proposals(refiner, points, members, count, "cpu", views)
         np.add.at(counts, (np.asarray(categories, int), probabilities.argmax(axis=1)), 1)
     return counts
+
+
+def model_refiner(path: Path) -> tuple[ProposalNet, int, int]:
+    """A point model file's refiner, its point count and its views."""
+    model = load_model(path)
+    if model.refiner is None:
+        raise SystemExit(f"{path}: this point model has no refiner")
+    return model.refiner, model.config.refine.points, model.config.grouping.refiner_views
+
+
+def trained_refiner(splits: list[Path], local_geometry: int) -> ProposalNet:
+    """A refiner trained alone on the ground-truth objects of ``splits``, as the training does."""
+    config = replace(RefineConfig(), local_geometry=local_geometry)
+    scenes = [d for split in splits for d in scene_dirs(split)[: TrainConfig().max_train_scenes]]
+    examples = ProposalExamples(load_samples(scenes), GroupingConfig().min_points, config.scale_range)
+    print(f"training a refiner (local geometry {local_geometry}) on {len(examples)} objects ...", flush=True)
+    return train_refiner(examples, len(CATEGORY_NAMES), config, "cpu", lambda line: print(line, flush=True))
 
 
 def main() -> None:
@@ -57,20 +79,32 @@ def main() -> None:
     parser.add_argument(
         "--views", type=int, action="append", help="refiner views to score each object in (default: each model's)"
     )
+    parser.add_argument("--train", type=Path, action="append", help="train refiners alone on these train splits")
+    parser.add_argument(
+        "--local-geometry", type=int, action="append", help="with --train: RefineConfig.local_geometry of each refiner"
+    )
     args = parser.parse_args()
-    models = args.model or [SHIPPED_POINT_MODEL]
+    refiners = {}
+    for path in args.model or ([] if args.train else [SHIPPED_POINT_MODEL]):
+        refiners[str(path)] = model_refiner(path)
+    for neighbours in args.local_geometry or ([RefineConfig().local_geometry] if args.train else []):
+        if not args.train:
+            raise SystemExit("--local-geometry trains a refiner: name its training splits with --train")
+        refiner = trained_refiner(args.train, neighbours)
+        refiners[f"refiner with local geometry {neighbours}"] = refiner, RefineConfig().points, 1
     for split in args.splits:
         found = objects(split)
         print(f"{split}: {sum(len(c) for _, _, c in found)} objects")
-        for model_path in models:
-            for views in args.views or [None]:
-                counts = confusion(model_path, found, views)
+        for name, (refiner, count, own_views) in refiners.items():
+            for views in args.views or [own_views]:
+                counts = confusion(refiner, count, found, views)
                 accuracy = 100 * np.trace(counts) / max(counts.sum(), 1)
-                print(f"  {model_path}{'' if views is None else f' ({views} views)'}: {accuracy:.1f}% named right")
-                for name, row in zip(CATEGORY_NAMES, counts, strict=True):
+                print(f"  {name}{'' if not args.views else f' ({views} views)'}: {accuracy:.1f}% named right")
+                for category, row in zip(CATEGORY_NAMES, counts, strict=True):
                     if row.sum():
                         taken = ", ".join(f"{CATEGORY_NAMES[j]} {row[j]}" for j in np.argsort(-row)[:3] if row[j])
-                        print(f"    {name:9s} {100 * row[CATEGORY_NAMES.index(name)] / row.sum():5.1f}%  ({taken})")
+                        share = 100 * row[CATEGORY_NAMES.index(category)] / row.sum()
+                        print(f"    {category:9s} {share:5.1f}%  ({taken})")
 
 
 if __name__ == "__main__":

@@ -399,6 +399,47 @@ def test_model_files_from_before_the_refiner_views_score_one_view():
     assert PointSegConfig.from_json(data).grouping.refiner_views == 1
 
 
+def test_model_files_from_before_local_geometry_keep_coordinates_alone():
+    data = PointSegConfig().to_json()
+    assert PointSegConfig.from_json(data).refine.local_geometry == RefineConfig().local_geometry > 0
+    del data["refine"]["local_geometry"]
+    assert PointSegConfig.from_json(data).refine.local_geometry == 0
+
+
+def test_local_geometry_finds_planes_spheres_and_lines():
+    from clutter_shape.segmentation.refine import local_geometry
+
+    generator = torch.Generator().manual_seed(0)
+    flat = torch.cat([torch.rand(3, 256, 2, generator=generator), torch.zeros(3, 256, 1)], dim=2)
+    plane = local_geometry(flat, 16)
+    assert plane.shape == (3, 256, 5)
+    assert torch.allclose(plane[..., 2].abs(), torch.ones(3, 256)) and plane[..., 3].max() < 1e-4
+    sphere = torch.randn(5, 256, 3, generator=generator)
+    sphere = sphere / sphere.norm(dim=2, keepdim=True) + torch.tensor([0.3, -0.2, 0.5])
+    round_ = local_geometry(sphere, 16)
+    outward = sphere - sphere.mean(dim=1, keepdim=True)
+    cosine = (round_[..., :3] * outward).sum(dim=2) / outward.norm(dim=2)
+    assert cosine.min() > 0.8 and round_[..., 3].mean() > 10 * plane[..., 3].mean()
+    line = torch.linspace(0, 1, 256)[None, :, None] * torch.tensor([1.0, 2.0, 0.5]) + 1e-3 * torch.rand(
+        1, 256, 3, generator=generator
+    )
+    assert local_geometry(line, 16)[..., 4].mean() > 0.9 > plane[..., 4].mean()
+    # Taken in chunks, the answer is the same.
+    assert torch.allclose(local_geometry(sphere, 16, chunk=2), round_, atol=1e-6)
+
+
+def test_a_refiner_with_local_geometry_scores_proposals():
+    from clutter_shape.segmentation.refine import ProposalNet, score_proposals
+
+    torch.manual_seed(0)
+    plain, shaped = ProposalNet(11, 32).eval(), ProposalNet(11, 32, local_geometry=16).eval()
+    assert plain.points[0].in_channels == 4 and shaped.points[0].in_channels == 9
+    points = np.random.default_rng(1).normal(scale=0.03, size=(300, 3))
+    probabilities, iou = score_proposals(shaped, points, [np.arange(0, 200), np.arange(100, 300)], 64, "cpu")
+    assert probabilities.shape == (2, 11) and np.allclose(probabilities.sum(axis=1), 1.0, atol=1e-5)
+    assert iou.shape == (2,) and np.all((iou >= 0) & (iou <= 1))
+
+
 def test_refiner_views_average_turned_samples_and_one_view_is_unchanged():
     from clutter_shape.segmentation.refine import ProposalNet, score_proposals, view_transform
 

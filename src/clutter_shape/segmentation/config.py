@@ -139,6 +139,12 @@ class RefineConfig:
     unseen instances (`data_unseen`), with the backbone shipped before: whole-instance accuracy
     59.6% -> 61.6% at 30 epochs and 66.7% at 60 (mAP 20.6 -> 23.3); 0.7-1.4 gave 61.6% but
     cost 7 mAP on seen instances. (1, 1) turns it off."""
+    local_geometry: int = 16
+    """Each point also carries the normal, curvature and linearity of its this many nearest
+    proposal points (``refine.local_geometry``; 0: coordinates and height alone, as in files
+    written before it). Refiners trained alone on the generator 3 training instances
+    (`data/train` and `data_more/train`), scored on whole validation objects: see
+    docs/training.md."""
     batch: int = 64
     learning_rate: float = 2e-3
     seed: int = 0
@@ -163,8 +169,10 @@ class PointSegConfig:
         # Files written before the blend named proposals by the refiner alone: they keep doing so.
         grouping.setdefault("semantic_weight", 0.0)
         grouping.setdefault("refiner_views", 1)
+        refine = tuples(data.get("refine", {}))
+        refine.setdefault("local_geometry", 0)  # refiners written before it see coordinates alone
         return cls(
             network=PointNetConfig(**tuples(data["network"])),
             grouping=GroupingConfig(**grouping),
-            refine=RefineConfig(**tuples(data.get("refine", {}))),
+            refine=RefineConfig(**refine),
         )

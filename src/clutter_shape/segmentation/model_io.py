@@ -57,7 +57,7 @@ def load_model(path: Path, device: str = "cpu") -> PointModel:
         network.load_state_dict(payload["state_dict"])
         refiner = None
         if payload.get("refiner_state_dict") is not None:
-            refiner = ProposalNet(len(payload["categories"]), config.refine.width)
+            refiner = ProposalNet(len(payload["categories"]), config.refine.width, config.refine.local_geometry)
             refiner.load_state_dict(payload["refiner_state_dict"])
             refiner.to(device).eval()
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:

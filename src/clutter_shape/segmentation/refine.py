@@ -24,13 +24,23 @@ LOCAL_SCALE = 0.1
 """Proposal coordinates enter the network in units of 10 cm (sizes stay metric)."""
 
 
-class ProposalNet(nn.Module):
-    """PointNet over a proposal: (b, p, 4) features -> category logits (b, c) and IoU (b,)."""
+LOCAL_GEOMETRY_CHANNELS = 5
+"""Per-point outward normal (3), curvature and linearity of the point's neighbourhood."""
 
-    def __init__(self, num_categories: int, width: int = 128):
+
+class ProposalNet(nn.Module):
+    """PointNet over a proposal: (b, p, 4) features -> category logits (b, c) and IoU (b,).
+
+    With ``local_geometry`` = k > 0 every point also carries the shape of its k nearest
+    neighbours (``local_geometry``), computed inside ``forward`` from the (augmented)
+    coordinates, so training and scoring see the same thing."""
+
+    def __init__(self, num_categories: int, width: int = 128, local_geometry: int = 0):
         super().__init__()
+        self.local_geometry = local_geometry
+        inputs = 4 + (LOCAL_GEOMETRY_CHANNELS if local_geometry else 0)
         self.points = nn.Sequential(
-            nn.Conv1d(4, width // 2, 1), nn.BatchNorm1d(width // 2), nn.ReLU(inplace=True),
+            nn.Conv1d(inputs, width // 2, 1), nn.BatchNorm1d(width // 2), nn.ReLU(inplace=True),
             nn.Conv1d(width // 2, width, 1), nn.BatchNorm1d(width), nn.ReLU(inplace=True),
             nn.Conv1d(width, 2 * width, 1), nn.BatchNorm1d(2 * width), nn.ReLU(inplace=True),
         )  # fmt: skip
@@ -42,10 +52,40 @@ class ProposalNet(nn.Module):
         self.iou = nn.Linear(width, 1)
 
     def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.local_geometry:
+            features = torch.cat([features, local_geometry(features[:, :, :3], self.local_geometry)], dim=2)
         x = self.points(features.transpose(1, 2))
         pooled = torch.cat([x.max(dim=2).values, x.mean(dim=2)], dim=1)  # max: a cheaper backward than amax
         h = self.head(pooled)
         return self.category(h), torch.sigmoid(self.iou(h)).squeeze(1)
+
+
+@torch.no_grad()
+def local_geometry(xyz: torch.Tensor, neighbours: int, chunk: int = 256) -> torch.Tensor:
+    """(b, p, 3) proposal coordinates -> (b, p, 5): for each point, the normal of the plane
+    through its ``neighbours`` nearest points (turned away from the proposal's centre), the
+    curvature 3 l0 / (l0 + l1 + l2) and the linearity (l2 - l1) / l2 of their covariance.
+
+    A PointNet sees points one at a time, so flat faces and sharp edges (a box) and curved
+    walls (a can, a bottle) differ for it only through the pooled coordinates; these
+    features say it per point. On 256 points the exact neighbours by pairwise distance are
+    cheaper than a tree per proposal; they are taken ``chunk`` proposals at a time, so a
+    scene's thousand proposals need tens of MB, not a GB."""
+    if len(xyz) > chunk:
+        return torch.cat([local_geometry(part, neighbours, chunk) for part in xyz.split(chunk)])
+    count = min(neighbours, xyz.shape[1])
+    nearest = torch.cdist(xyz, xyz).topk(count, dim=2, largest=False).indices  # (b, p, k)
+    batch = torch.arange(xyz.shape[0], device=xyz.device)[:, None, None]
+    around = xyz[batch, nearest].double()  # (b, p, k, 3)
+    around = around - around.mean(dim=2, keepdim=True)
+    values, vectors = torch.linalg.eigh(around.transpose(2, 3) @ around / count)  # ascending
+    normal = vectors[..., 0]
+    outward = ((xyz - xyz.mean(dim=1, keepdim=True)).double() * normal).sum(dim=2, keepdim=True)
+    normal = torch.where(outward < 0, -normal, normal)
+    values = values.clamp_min(0)
+    curvature = 3 * values[..., 0] / values.sum(dim=2).clamp_min(1e-12)
+    linearity = (values[..., 2] - values[..., 1]) / values[..., 2].clamp_min(1e-12)
+    return torch.cat([normal, curvature[..., None], linearity[..., None]], dim=2).to(xyz.dtype)
 
 
 def proposal_features(points: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
@@ -128,7 +168,7 @@ def train_refiner(
     examples: ProposalExamples, num_categories: int, config: RefineConfig, device: str, progress=None
 ) -> ProposalNet:
     torch.manual_seed(config.seed)
-    network = ProposalNet(num_categories, config.width).to(device)
+    network = ProposalNet(num_categories, config.width, config.local_geometry).to(device)
     optimizer = torch.optim.AdamW(network.parameters(), lr=config.learning_rate, weight_decay=1e-4)
     steps = config.epochs * int(np.ceil(len(examples) / config.batch))
     scheduler = torch.optim.lr_scheduler.OneCycleLR(optimizer, max_lr=config.learning_rate, total_steps=steps)

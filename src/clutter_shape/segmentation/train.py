@@ -321,7 +321,9 @@ class _PointHooks:
         return {"network": self.refiner.state_dict()}
 
     def restore_refiner(self, state: dict) -> None:
-        self.refiner = ProposalNet(len(CATEGORY_NAMES), self.config.refine.width).to(self.train.device)
+        self.refiner = ProposalNet(len(CATEGORY_NAMES), self.config.refine.width, self.config.refine.local_geometry).to(
+            self.train.device
+        )
         self.refiner.load_state_dict(state["network"])
         self.refiner.eval()
 
