@@ -63,13 +63,15 @@ def model_refiner(path: Path) -> tuple[ProposalNet, int, int]:
     return model.refiner, model.config.refine.points, model.config.grouping.refiner_views
 
 
-def trained_refiner(splits: list[Path], local_geometry: int) -> ProposalNet:
-    """A refiner trained alone on the ground-truth objects of ``splits``, as the training does."""
+def trained_refiner(splits: list[Path], local_geometry: int) -> tuple[ProposalNet, int, int]:
+    """A refiner trained alone on the ground-truth objects of ``splits``, as the training
+    does, its point count and one view (as ``model_refiner`` returns a file's)."""
     config = replace(RefineConfig(), local_geometry=local_geometry)
     scenes = [d for split in splits for d in scene_dirs(split)[: TrainConfig().max_train_scenes]]
     examples = ProposalExamples(load_samples(scenes), GroupingConfig().min_points, config.scale_range)
     print(f"training a refiner (local geometry {local_geometry}) on {len(examples)} objects ...", flush=True)
-    return train_refiner(examples, len(CATEGORY_NAMES), config, "cpu", lambda line: print(line, flush=True))
+    refiner = train_refiner(examples, len(CATEGORY_NAMES), config, "cpu", lambda line: print(line, flush=True))
+    return refiner, config.points, 1
 
 
 def main() -> None:
@@ -84,14 +86,11 @@ def main() -> None:
         "--local-geometry", type=int, action="append", help="with --train: RefineConfig.local_geometry of each refiner"
     )
     args = parser.parse_args()
-    refiners = {}
-    for path in args.model or ([] if args.train else [SHIPPED_POINT_MODEL]):
-        refiners[str(path)] = model_refiner(path)
+    if args.local_geometry and not args.train:
+        raise SystemExit("--local-geometry trains a refiner: name its training splits with --train")
+    refiners = {str(path): model_refiner(path) for path in args.model or ([] if args.train else [SHIPPED_POINT_MODEL])}
     for neighbours in args.local_geometry or ([RefineConfig().local_geometry] if args.train else []):
-        if not args.train:
-            raise SystemExit("--local-geometry trains a refiner: name its training splits with --train")
-        refiner = trained_refiner(args.train, neighbours)
-        refiners[f"refiner with local geometry {neighbours}"] = refiner, RefineConfig().points, 1
+        refiners[f"refiner with local geometry {neighbours}"] = trained_refiner(args.train, neighbours)
     for split in args.splits:
         found = objects(split)
         print(f"{split}: {sum(len(c) for _, _, c in found)} objects")
