@@ -3,12 +3,12 @@ object, and what it takes each category for.
 
     python benchmarks/refiner_accuracy.py data/val data_unseen/val --model old.pt --model new.pt [--views 1 --views 8]
     python benchmarks/refiner_accuracy.py data/val data_unseen/val --train data/train --train data_more/train \
-        --local-geometry 0 --local-geometry 16
+        --local-geometry 0 --local-geometry 16 [--epochs 30]
 
 With ``--train``, refiners are trained alone first, as `train segmentation --method point`
 trains its refiner (the ground-truth objects of the first 300 scenes of each split, the
-default `RefineConfig` but for ``--local-geometry``), and scored like model files: an
-ablation of the refiner that does not need a backbone.
+default `RefineConfig` but for ``--local-geometry`` and ``--epochs``), and scored like model
+files: an ablation of the refiner that does not need a backbone.
 
 Every object of a split's fused clouds with at least 30 points is one proposal (its exact
 points, sampled as `segment` samples a proposal's), so the figure measures
@@ -63,13 +63,14 @@ def model_refiner(path: Path) -> tuple[ProposalNet, int, int]:
     return model.refiner, model.config.refine.points, model.config.grouping.refiner_views
 
 
-def trained_refiner(splits: list[Path], local_geometry: int) -> tuple[ProposalNet, int, int]:
+def trained_refiner(splits: list[Path], local_geometry: int, epochs: int) -> tuple[ProposalNet, int, int]:
     """A refiner trained alone on the ground-truth objects of ``splits``, as the training
     does, its point count and one view (as ``model_refiner`` returns a file's)."""
-    config = replace(RefineConfig(), local_geometry=local_geometry)
+    config = replace(RefineConfig(), local_geometry=local_geometry, epochs=epochs)
     scenes = [d for split in splits for d in scene_dirs(split)[: TrainConfig().max_train_scenes]]
     examples = ProposalExamples(load_samples(scenes), GroupingConfig().min_points, config.scale_range)
-    print(f"training a refiner (local geometry {local_geometry}) on {len(examples)} objects ...", flush=True)
+    settings = f"local geometry {local_geometry}, {epochs} epochs"
+    print(f"training a refiner ({settings}) on {len(examples)} objects ...", flush=True)
     refiner = train_refiner(examples, len(CATEGORY_NAMES), config, "cpu", lambda line: print(line, flush=True))
     return refiner, config.points, 1
 
@@ -85,12 +86,18 @@ def main() -> None:
     parser.add_argument(
         "--local-geometry", type=int, action="append", help="with --train: RefineConfig.local_geometry of each refiner"
     )
+    parser.add_argument(
+        "--epochs", type=int, default=RefineConfig().epochs, help="with --train: RefineConfig.epochs of the refiners"
+    )
     args = parser.parse_args()
-    if args.local_geometry and not args.train:
-        raise SystemExit("--local-geometry trains a refiner: name its training splits with --train")
+    if (args.local_geometry or args.epochs != RefineConfig().epochs) and not args.train:
+        raise SystemExit("--local-geometry and --epochs train a refiner: name its training splits with --train")
+    if args.epochs < 1:
+        raise SystemExit(f"--epochs must be at least 1, not {args.epochs}")
     refiners = {str(path): model_refiner(path) for path in args.model or ([] if args.train else [SHIPPED_POINT_MODEL])}
     for neighbours in args.local_geometry or ([RefineConfig().local_geometry] if args.train else []):
-        refiners[f"refiner with local geometry {neighbours}"] = trained_refiner(args.train, neighbours)
+        name = f"refiner with local geometry {neighbours}, {args.epochs} epochs"
+        refiners[name] = trained_refiner(args.train, neighbours, args.epochs)
     for split in args.splits:
         found = objects(split)
         print(f"{split}: {sum(len(c) for _, _, c in found)} objects")
