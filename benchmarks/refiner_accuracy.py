@@ -87,17 +87,20 @@ def main() -> None:
         "--local-geometry", type=int, action="append", help="with --train: RefineConfig.local_geometry of each refiner"
     )
     parser.add_argument(
-        "--epochs", type=int, default=RefineConfig().epochs, help="with --train: RefineConfig.epochs of the refiners"
+        "--epochs",
+        type=int,
+        help=f"with --train: RefineConfig.epochs of the refiners (default {RefineConfig().epochs})",
     )
     args = parser.parse_args()
-    if (args.local_geometry or args.epochs != RefineConfig().epochs) and not args.train:
+    if (args.local_geometry or args.epochs is not None) and not args.train:
         raise SystemExit("--local-geometry and --epochs train a refiner: name its training splits with --train")
-    if args.epochs < 1:
-        raise SystemExit(f"--epochs must be at least 1, not {args.epochs}")
+    epochs = RefineConfig().epochs if args.epochs is None else args.epochs
+    if epochs < 1:
+        raise SystemExit(f"--epochs must be at least 1, not {epochs}")
     refiners = {str(path): model_refiner(path) for path in args.model or ([] if args.train else [SHIPPED_POINT_MODEL])}
     for neighbours in args.local_geometry or ([RefineConfig().local_geometry] if args.train else []):
-        name = f"refiner with local geometry {neighbours}, {args.epochs} epochs"
-        refiners[name] = trained_refiner(args.train, neighbours, args.epochs)
+        name = f"refiner with local geometry {neighbours}, {epochs} epochs"
+        refiners[name] = trained_refiner(args.train, neighbours, epochs)
     for split in args.splits:
         found = objects(split)
         print(f"{split}: {sum(len(c) for _, _, c in found)} objects")
