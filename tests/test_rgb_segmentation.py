@@ -33,7 +33,7 @@ from clutter_shape.segmentation.rgb.merge import (
 )
 from clutter_shape.segmentation.rgb.model_io import load_rgb_model, save_rgb_model
 from clutter_shape.segmentation.rgb.network import ImageInstanceNet
-from clutter_shape.segmentation.rgb.targets import build_targets, losses
+from clutter_shape.segmentation.rgb.targets import box_cropped_mask_loss, build_targets, losses
 from clutter_shape.segmentation.rgb.train import EROSIONS, THRESHOLDS, hue_rotation, train_rgb_segmentation
 from clutter_shape.sim.generate import generate_split
 
@@ -65,6 +65,30 @@ def test_targets_and_losses_on_a_real_view(ten_object_scene):
         optimizer.step()
         first = first if first is not None else float(loss["total"].detach())
     assert float(loss["total"].detach()) < 0.7 * first  # it learns the two views
+
+
+def test_mask_loss_equals_the_per_instance_cropped_loss(ten_object_scene):
+    """The batched mask loss is Yolact's: each instance's mask cropped to its box, the mean
+    BCE inside it, averaged over instances (written out here one instance at a time)."""
+    views = scene_view_images(ten_object_scene, SMALL.network)[:3]
+    targets = build_targets(views, len(CATEGORY_NAMES), min_pixels=20)
+    torch.manual_seed(1)
+    outputs = ImageInstanceNet(SMALL.network, len(CATEGORY_NAMES))(network_input(views, SMALL.network))
+    b, y, x = targets.batch, targets.cell[:, 0], targets.cell[:, 1]
+    coefficients = outputs["coefficients"][b, :, y, x]
+    terms = []
+    for i in range(len(b)):
+        y0, y1, x0, x1 = (int(v) for v in targets.crops[i])
+        logits = torch.einsum("khw,k->hw", outputs["prototypes"][b[i], :, y0:y1, x0:x1], coefficients[i])
+        terms.append(
+            torch.nn.functional.binary_cross_entropy_with_logits(logits, targets.masks[i, y0:y1, x0:x1].float())
+        )
+    expected = torch.stack(terms).mean()
+    batched = box_cropped_mask_loss(outputs["prototypes"], coefficients, targets)
+    assert len(b) >= 5 and torch.allclose(batched, expected, rtol=1e-5)
+    grad_batched = torch.autograd.grad(batched, coefficients, retain_graph=True)[0]
+    grad_expected = torch.autograd.grad(expected, coefficients)[0]
+    assert torch.allclose(grad_batched, grad_expected, rtol=1e-4, atol=1e-8)
 
 
 def test_detect_assembles_cropped_masks_and_suppresses_duplicates():

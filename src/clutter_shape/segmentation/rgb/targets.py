@@ -26,8 +26,8 @@ class Targets:
     """(n, 2) int (row, column) of each instance's centre cell."""
     box: torch.Tensor
     """(n, 4) log width, log height (cells) and centre offset within the cell."""
-    masks: list[torch.Tensor]
-    """Per instance: (h2, w2) bool mask at the prototypes' resolution."""
+    masks: torch.Tensor
+    """(n, h2, w2) bool mask of each instance at the prototypes' resolution."""
     crops: torch.Tensor
     """(n, 4) int (y0, y1, x0, x1) of each instance's box at the prototypes' resolution."""
 
@@ -71,7 +71,9 @@ def build_targets(views: list[ViewImage], num_categories: int, min_pixels: int) 
         batch=torch.tensor(batch, dtype=torch.long),
         cell=torch.tensor(cells, dtype=torch.long).reshape(-1, 2),
         box=torch.tensor(boxes, dtype=torch.float32).reshape(-1, 4),
-        masks=masks,
+        masks=torch.stack(masks)
+        if masks
+        else torch.zeros((0, height // PROTO_STRIDE, width // PROTO_STRIDE), dtype=torch.bool),
         crops=torch.tensor(crops, dtype=torch.long).reshape(-1, 4),
     )
 
@@ -85,6 +87,32 @@ def focal_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return (pos + neg) / positive.sum().clamp_min(1)
 
 
+def box_cropped_mask_loss(prototypes: torch.Tensor, coefficients: torch.Tensor, targets: Targets) -> torch.Tensor:
+    """Yolact's mask loss: per instance, the mean binary cross-entropy of its assembled mask
+    over its box (padded), then the mean over instances. All instances of an image are
+    assembled at once and their boxes weight a whole-image loss (weight 1 / box area inside
+    the box, 0 outside): the same sum as cropping each mask, in a few large tensor
+    operations instead of hundreds of small ones, whose autograd bookkeeping cost more than
+    their arithmetic on CPU."""
+    device = prototypes.device
+    height, width = prototypes.shape[-2:]
+    rows = torch.arange(height, device=device)
+    cols = torch.arange(width, device=device)
+    crops = targets.crops.to(device)
+    inside = ((rows[None, :] >= crops[:, 0:1]) & (rows[None, :] < crops[:, 1:2]))[:, :, None] & (
+        (cols[None, :] >= crops[:, 2:3]) & (cols[None, :] < crops[:, 3:4])
+    )[:, None, :]  # (n, h, w)
+    weight = inside.float() / inside.flatten(1).sum(dim=1).clamp_min(1)[:, None, None]
+    truth = targets.masks.to(device).float()
+    total = prototypes.new_zeros(())
+    for image in torch.unique(targets.batch).tolist():
+        chosen = (targets.batch == image).nonzero().squeeze(1).to(device)
+        logits = assemble_masks(prototypes[image], coefficients[chosen])
+        bce = F.binary_cross_entropy_with_logits(logits, truth[chosen], reduction="none")
+        total = total + (bce * weight[chosen]).sum()
+    return total / len(targets.batch)
+
+
 def losses(outputs: dict[str, torch.Tensor], targets: Targets, mask_weight: float, size_weight: float) -> dict:
     """Heatmap focal loss, L1 on box size and offset, and the box-cropped mask BCE."""
     heat = focal_loss(outputs["heatmap"], targets.heatmap.to(outputs["heatmap"].device))
@@ -95,12 +123,6 @@ def losses(outputs: dict[str, torch.Tensor], targets: Targets, mask_weight: floa
     b, y, x = targets.batch, targets.cell[:, 0], targets.cell[:, 1]
     box = F.l1_loss(outputs["box"][b, :, y, x], targets.box.to(outputs["box"].device))
     coefficients = outputs["coefficients"][b, :, y, x]  # (n, k)
-    mask_terms = []
-    for i in range(n):
-        y0, y1, x0, x1 = (int(v) for v in targets.crops[i])
-        logits = assemble_masks(outputs["prototypes"][b[i], :, y0:y1, x0:x1], coefficients[i : i + 1])[0]
-        truth = targets.masks[i][y0:y1, x0:x1].to(logits.device).float()
-        mask_terms.append(F.binary_cross_entropy_with_logits(logits, truth))
-    mask = torch.stack(mask_terms).mean()
+    mask = box_cropped_mask_loss(outputs["prototypes"], coefficients, targets)
     total = heat + size_weight * box + mask_weight * mask
     return {"total": total, "heatmap": heat, "box": box, "mask": mask}
