@@ -543,3 +543,38 @@ def test_scales_are_added_greedily_while_they_gain():
     assert best[1]["more_scales"] == ((0.004, 0.02), (0.005, 0.0075))
     stop = GroupingTuningConfig(max_scales=4, scale_candidates=2, min_scale_gain=0.2)
     assert _add_scales(singles[0], singles, stop, score) is singles[0]
+
+
+def test_the_tuning_cache_groups_as_the_grouping_does(ten_object_scene):
+    """The tuning groups each (link, shift) once at the smallest minimum size and filters:
+    for single and multi-scale settings, and a larger minimum, the proposals are those
+    ``grouping.proposals`` gives, in the same order (so the refiner samples them alike)."""
+    from dataclasses import replace
+
+    from clutter_shape.segmentation.grouping import proposals
+    from clutter_shape.segmentation.predict import PointSegmenter
+    from clutter_shape.segmentation.samples import load_sample
+    from clutter_shape.segmentation.train import _Prepared, _ProposalCache
+
+    shipped = PointSegmenter()
+    item = _Prepared(load_sample(ten_object_scene), shipped.config)
+    points = item.sample.points
+    outputs = shipped.outputs(points, item.sample.colors)
+    base = replace(shipped.config, grouping=replace(shipped.config.grouping, more_scales=()))
+    cache = _ProposalCache([[item]], [[outputs]], base, smallest=30)
+    settings = [
+        {"link_radius": 0.005, "shift_tolerance": 0.0075, "min_points": 30},
+        {"link_radius": 0.005, "shift_tolerance": 0.0075, "min_points": 100},
+        {"link_radius": 0.005, "shift_tolerance": 0.0075, "min_points": 60, "more_scales": ((0.004, 0.015),)},
+    ]
+    for chosen in settings:
+        grouping = replace(base.grouping, **chosen)
+        expected = proposals(points, outputs.offsets, outputs.probabilities, grouping)
+        cached = cache.grouped(chosen)[0][0]
+        assert len(cached) == len(expected) > 0
+        for (score, category, members), (s, c, m) in zip(cached, expected, strict=True):
+            assert (score, category) == (s, c) and np.array_equal(members, m)
+    cache.keep([(0.004, 0.015)])
+    assert list(cache.scales) == [(0.004, 0.015)]
+    with pytest.raises(ValueError, match="below"):
+        cache.grouped({**settings[0], "min_points": 20})

@@ -54,6 +54,20 @@ def instances_from_outputs(
     """Soft grouping, then (with a refiner) each proposal renamed and scored by
     p(category) x predicted IoU, then overlaps resolved by score."""
     found = proposals(points, offsets, probabilities, config.grouping)
+    return instances_from_proposals(points, probabilities, found, config, refiner, device)
+
+
+def instances_from_proposals(
+    points: np.ndarray,
+    probabilities: np.ndarray,
+    found: list[tuple[float, int, np.ndarray]],
+    config: PointSegConfig,
+    refiner: ProposalNet | None,
+    device: str = "cpu",
+) -> InstanceSet:
+    """``instances_from_outputs`` after the grouping: the grouping's proposals ``found``
+    (``grouping.proposals``) renamed and rescored by the refiner, overlaps resolved. The
+    tuning groups once per setting and calls this for each setting that shares a grouping."""
     if refiner is not None and found:
         members = [m for _, _, m in found]
         refined, iou = score_proposals(

@@ -28,10 +28,11 @@ from clutter_shape.geometry.transforms import MIRROR_X, rotation_z
 from clutter_shape.objects.categories import CATEGORY_NAMES
 from clutter_shape.segmentation.augment import is_identity, stretch_factors
 from clutter_shape.segmentation.config import GroupingTuningConfig, PointSegConfig, TrainConfig
+from clutter_shape.segmentation.grouping import proposals
 from clutter_shape.segmentation.hierarchy import Hierarchy, build_hierarchy, concatenate
 from clutter_shape.segmentation.model_io import save_model
 from clutter_shape.segmentation.pointnet import PointSegNet, estimate_normals, hierarchy_tensors, input_features
-from clutter_shape.segmentation.predict import PointOutputs, instances_from_outputs
+from clutter_shape.segmentation.predict import PointOutputs, instances_from_outputs, instances_from_proposals
 from clutter_shape.segmentation.refine import ProposalExamples, ProposalNet, train_refiner
 from clutter_shape.segmentation.samples import CloudSample, load_samples
 from clutter_shape.training import Batch, Epochs, Fit, Once, Run, fit
@@ -133,16 +134,66 @@ def _grouped_ap(
     config: PointSegConfig,
     refiner: ProposalNet | None,
     device: str,
+    grouped: list[list[tuple[float, int, np.ndarray]]] | None = None,
 ):
+    """Segmentation AP of the full method on prepared scenes; ``grouped``: each scene's
+    proposals under ``config.grouping``, when already grouped (``_ProposalCache``)."""
     scenes = []
-    for item, out in zip(items, outputs, strict=True):
-        found = instances_from_outputs(item.sample.points, out.offsets, out.probabilities, config, refiner, device)
+    for k, (item, out) in enumerate(zip(items, outputs, strict=True)):
+        points = item.sample.points
+        if grouped is None:
+            found = instances_from_outputs(points, out.offsets, out.probabilities, config, refiner, device)
+        else:
+            found = instances_from_proposals(points, out.probabilities, grouped[k], config, refiner, device)
         scenes.append(
             SceneInstances(
                 item.sample.instance, item.sample.instance_category, found.instance, found.category, found.score
             )
         )
     return segmentation_ap(scenes, CATEGORY_NAMES)
+
+
+class _ProposalCache:
+    """The tuning's groupings, each computed once per scene. The proposals of one (link
+    radius, shift tolerance) are grouped at the grid's smallest minimum size and filtered
+    for larger ones (a component is the same whatever the minimum; only whether it is kept
+    changes), and a setting of several scales takes each scale's list in turn, as
+    ``grouping.proposals`` does: the same proposals in the same order, so the same mAP as
+    grouping every setting from scratch, for a fraction of the time. ``keep`` drops the
+    scales no later stage asks for, so memory stays a few scales' worth."""
+
+    def __init__(self, sets: list[list[_Prepared]], outputs: list[list[PointOutputs]], config, smallest: int):
+        self.sets, self.outputs, self.smallest = sets, outputs, smallest
+        self.grouping = replace(config.grouping, more_scales=(), min_points=smallest)
+        self.scales: dict[tuple[float, float], list[list[list]]] = {}
+
+    def _scale(self, pair: tuple[float, float]) -> list[list[list]]:
+        if pair not in self.scales:
+            grouping = replace(self.grouping, link_radius=pair[0], shift_tolerance=pair[1])
+            self.scales[pair] = [
+                [
+                    proposals(item.sample.points, out.offsets, out.probabilities, grouping)
+                    for item, out in zip(items, outs, strict=True)
+                ]
+                for items, outs in zip(self.sets, self.outputs, strict=True)
+            ]
+        return self.scales[pair]
+
+    def grouped(self, settings: dict) -> list[list[list]]:
+        """Per set, per scene: the proposals of these grouping settings."""
+        pairs = [(settings["link_radius"], settings["shift_tolerance"]), *settings.get("more_scales", ())]
+        minimum = settings["min_points"]
+        if minimum < self.smallest:
+            raise ValueError(f"min_points {minimum} is below the cache's {self.smallest}")
+        per_scale = [self._scale(tuple(pair)) for pair in pairs]
+        return [
+            [[p for scale in per_scale for p in scale[s][k] if len(p[2]) >= minimum] for k in range(len(self.sets[s]))]
+            for s in range(len(self.sets))
+        ]
+
+    def keep(self, pairs: list[tuple[float, float]]) -> None:
+        for pair in [p for p in self.scales if p not in pairs]:
+            del self.scales[pair]
 
 
 def grouping_name(settings: dict) -> str:
@@ -177,15 +228,23 @@ def tune_grouping(
     # A single setting is one scale, whatever scales the given config carries.
     config = replace(config, grouping=replace(config.grouping, more_scales=()))
 
+    cache = _ProposalCache(sets, outputs, config, min(grid.min_points))
+
     def score(settings: dict) -> tuple[tuple[float, float], dict]:
         tried = replace(config, grouping=replace(config.grouping, **settings))
-        per_set = [_grouped_ap(items, out, tried, refiner, device) for items, out in zip(sets, outputs, strict=True)]
+        grouped = cache.grouped(settings)
+        per_set = [
+            _grouped_ap(items, out, tried, refiner, device, found)
+            for items, out, found in zip(sets, outputs, grouped, strict=True)
+        ]
         key = grouping_name(settings)
         results[key], row = tuning_row(key, settings, per_set, say)
         return row, settings
 
-    product = itertools.product(grid.link_radii, grid.shift_tolerances, grid.min_points)
-    singles = [score({"link_radius": link, "shift_tolerance": shift, "min_points": n}) for link, shift, n in product]
+    singles = []
+    for link, shift in itertools.product(grid.link_radii, grid.shift_tolerances):
+        singles += [score({"link_radius": link, "shift_tolerance": shift, "min_points": n}) for n in grid.min_points]
+        cache.keep([])  # each (link, shift) is grouped once; the scale search groups its few again
     best = max(singles, key=lambda row: row[0])
     if refiner is not None and grid.max_scales > 1:
         best = _add_scales(best, singles, grid, score)
