@@ -49,8 +49,9 @@ class ImageTrainConfig:
 
     epochs: int = 14
     """The 2D mask AP of validation views still rose at 8 epochs. The shipped model trained 14
-    on two renderings of the training scenes (`--train-also`): 30.5 min on 2 CPU cores; the
-    one before it trained 20 on one rendering."""
+    on two renderings of the training scenes (`--train-also`): 1.9-2.4 min an epoch on 2 CPU
+    cores, 41.1 min for the whole command (README); an earlier model trained 20 on one
+    rendering."""
     batch_size: int = 8
     learning_rate: float = 3e-3
     weight_decay: float = 1e-4

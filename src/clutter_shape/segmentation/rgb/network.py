@@ -77,13 +77,14 @@ class ImageInstanceNet(nn.Module):
         self.box = nn.Conv2d(f, 4, 1)  # log width, log height (in cells), centre offset (cells)
         self.coefficients = nn.Conv2d(f, config.prototypes, 1)
         # Channels-last weights and activations: oneDNN's convolutions on CPU (and cuDNN's
-        # tensor-core ones) run faster in this layout; the function is the same. A training
-        # step at 240x320, batch 8, took a quarter less time on 2 cores.
-        self.to(memory_format=torch.channels_last)
+        # tensor-core ones) run faster in this layout; the function is the same
+        # (`benchmarks/rgb_step.py` times both layouts).
+        self.memory_format = torch.channels_last
+        self.to(memory_format=self.memory_format)
 
     def forward(self, image: torch.Tensor, context: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         features = []
-        x = image.contiguous(memory_format=torch.channels_last)
+        x = image.contiguous(memory_format=self.memory_format)
         for stage in self.stages:
             x = stage(x)
             features.append(x)
