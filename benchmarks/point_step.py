@@ -13,12 +13,9 @@ block takes the textbook form itself.
 
 from __future__ import annotations
 
-import argparse
-import time
-from pathlib import Path
-
 import numpy as np
 import torch
+from step_timing import seconds_per_step, step_arguments
 
 from clutter_shape.dataset.reader import scene_dirs
 from clutter_shape.objects.categories import CATEGORY_NAMES
@@ -42,27 +39,24 @@ def time_form(items: list[_Prepared], config: PointSegConfig, train: TrainConfig
     torch.manual_seed(0)
     network = pointnet.PointSegNet(config.network, len(CATEGORY_NAMES)).train()
     optimizer = torch.optim.AdamW(network.parameters(), train.learning_rate)
-    rng, per_step, seconds = np.random.default_rng(0), train.scenes_per_step, []
-    for step in range(steps + 1):
+    rng, per_step = np.random.default_rng(0), train.scenes_per_step
+
+    def prepare(step: int):
         start = (step * per_step) % max(1, len(items) - per_step + 1)
-        features, hierarchy, semantic, offsets = _batch(items[start : start + per_step], rng, train.stretch_range)
-        began = time.perf_counter()
+        return _batch(items[start : start + per_step], rng, train.stretch_range)
+
+    def loss(batch) -> torch.Tensor:
+        features, hierarchy, semantic, offsets = batch
         outputs = network(torch.from_numpy(features), pointnet.hierarchy_tensors(hierarchy, "cpu"))
-        loss = point_losses(outputs, torch.from_numpy(semantic), torch.from_numpy(offsets), train.offset_weight)
-        optimizer.zero_grad()
-        loss["total"].backward()
-        optimizer.step()
-        if step:
-            seconds.append(time.perf_counter() - began)
-    return float(np.mean(seconds))
+        return point_losses(outputs, torch.from_numpy(semantic), torch.from_numpy(offsets), train.offset_weight)[
+            "total"
+        ]
+
+    return seconds_per_step(steps, prepare, loss, optimizer)
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("split", type=Path, help="a split of training scenes, e.g. data/train")
-    parser.add_argument("--scenes", type=int, default=6)
-    parser.add_argument("--steps", type=int, default=6, help="timed training steps per form")
-    args = parser.parse_args()
+    args = step_arguments(__doc__.splitlines()[0], scenes=6)
     config, train = PointSegConfig(), TrainConfig()
     items = [_Prepared(s, config) for s in load_samples(scene_dirs(args.split)[: args.scenes])]
     points = np.mean([len(i.sample.points) for i in items])

@@ -14,12 +14,9 @@ up and is not counted.
 
 from __future__ import annotations
 
-import argparse
-import time
-from pathlib import Path
-
 import numpy as np
 import torch
+from step_timing import seconds_per_step, step_arguments
 from torch.nn import functional as F
 
 from clutter_shape.dataset.reader import scene_dirs
@@ -50,27 +47,19 @@ def time_form(views, config: RGBSegConfig, train: ImageTrainConfig, steps: int, 
         network.memory_format = torch.contiguous_format
         network.to(memory_format=torch.contiguous_format)
     optimizer = torch.optim.AdamW(network.parameters(), train.learning_rate)
-    rng, seconds = np.random.default_rng(0), []
-    for step in range(steps + 1):
-        began = time.perf_counter()
+    rng = np.random.default_rng(0)
+
+    def loss(_) -> torch.Tensor:  # augmentation and targets are part of the step here
         chosen = [augment(views[i], rng, train) for i in rng.integers(len(views), size=train.batch_size)]
         targets = rgb_targets.build_targets(chosen, len(CATEGORY_NAMES), train.min_pixels)
         outputs = network(network_input(chosen, config.network))
-        loss = rgb_targets.losses(outputs, targets, train.mask_weight, train.size_weight)
-        optimizer.zero_grad()
-        loss["total"].backward()
-        optimizer.step()
-        if step:
-            seconds.append(time.perf_counter() - began)
-    return float(np.mean(seconds))
+        return rgb_targets.losses(outputs, targets, train.mask_weight, train.size_weight)["total"]
+
+    return seconds_per_step(steps, lambda step: None, loss, optimizer)
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("split", type=Path, help="a split of training scenes, e.g. data/train")
-    parser.add_argument("--scenes", type=int, default=8)
-    parser.add_argument("--steps", type=int, default=8, help="timed training steps per form")
-    args = parser.parse_args()
+    args = step_arguments(__doc__.splitlines()[0], scenes=8)
     config, train = RGBSegConfig(), ImageTrainConfig()
     views = load_view_images(scene_dirs(args.split)[: args.scenes], config.network, progress=False)
     print(f"{len(views)} views of {args.split}, {train.batch_size} per step, {torch.get_num_threads()} threads")
