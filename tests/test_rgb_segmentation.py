@@ -86,9 +86,10 @@ def test_mask_loss_equals_the_per_instance_cropped_loss(ten_object_scene):
     expected = torch.stack(terms).mean()
     batched = box_cropped_mask_loss(outputs["prototypes"], coefficients, targets)
     assert len(b) >= 5 and torch.allclose(batched, expected, rtol=1e-5)
-    grad_batched = torch.autograd.grad(batched, coefficients, retain_graph=True)[0]
-    grad_expected = torch.autograd.grad(expected, coefficients)[0]
-    assert torch.allclose(grad_batched, grad_expected, rtol=1e-4, atol=1e-8)
+    for wrt in (coefficients, outputs["prototypes"]):
+        grad_batched = torch.autograd.grad(batched, wrt, retain_graph=True)[0]
+        grad_expected = torch.autograd.grad(expected, wrt, retain_graph=True)[0]
+        assert torch.allclose(grad_batched, grad_expected, rtol=1e-4, atol=1e-6 * float(grad_expected.abs().max()))
 
 
 def test_detect_assembles_cropped_masks_and_suppresses_duplicates():

@@ -160,7 +160,9 @@ class _ProposalCache:
     changes), and a setting of several scales takes each scale's list in turn, as
     ``grouping.proposals`` does: the same proposals in the same order, so the same mAP as
     grouping every setting from scratch, for a fraction of the time. ``keep`` drops the
-    scales no later stage asks for, so memory stays a few scales' worth."""
+    scales no later stage asks for: ``tune_grouping`` holds one pair while it scores the
+    grid, the scale search's candidates (up to ``scale_candidates`` + 1) while it runs,
+    then the chosen setting's."""
 
     def __init__(self, sets: list[list[_Prepared]], outputs: list[list[PointOutputs]], config, smallest: int):
         self.sets, self.outputs, self.smallest = sets, outputs, smallest
@@ -248,6 +250,8 @@ def tune_grouping(
     best = max(singles, key=lambda row: row[0])
     if refiner is not None and grid.max_scales > 1:
         best = _add_scales(best, singles, grid, score)
+    chosen = [(best[1]["link_radius"], best[1]["shift_tolerance"]), *best[1].get("more_scales", ())]
+    cache.keep([tuple(pair) for pair in chosen])  # the last stages regroup nothing
     # The last stages change only the proposals' names and scores: each tries its values at
     # the grouping chosen so far.
     for name, values in (("semantic_weight", grid.semantic_weights), ("refiner_views", grid.refiner_views)):

@@ -94,6 +94,8 @@ def box_cropped_mask_loss(prototypes: torch.Tensor, coefficients: torch.Tensor, 
     the box, 0 outside): the same sum as cropping each mask, in a few large tensor
     operations instead of hundreds of small ones, whose autograd bookkeeping cost more than
     their arithmetic on CPU."""
+    if len(targets.batch) == 0:
+        return prototypes.sum() * 0.0
     device = prototypes.device
     height, width = prototypes.shape[-2:]
     rows = torch.arange(height, device=device)
