@@ -48,9 +48,8 @@ def time_form(items: list[_Prepared], config: PointSegConfig, train: TrainConfig
     def loss(batch) -> torch.Tensor:
         features, hierarchy, semantic, offsets = batch
         outputs = network(torch.from_numpy(features), pointnet.hierarchy_tensors(hierarchy, "cpu"))
-        return point_losses(outputs, torch.from_numpy(semantic), torch.from_numpy(offsets), train.offset_weight)[
-            "total"
-        ]
+        terms = point_losses(outputs, torch.from_numpy(semantic), torch.from_numpy(offsets), train.offset_weight)
+        return terms["total"]
 
     return seconds_per_step(steps, prepare, loss, optimizer)
 

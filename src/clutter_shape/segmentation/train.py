@@ -164,7 +164,9 @@ class _ProposalCache:
     grid, the scale search's candidates (up to ``scale_candidates`` + 1) while it runs,
     then the chosen setting's."""
 
-    def __init__(self, sets: list[list[_Prepared]], outputs: list[list[PointOutputs]], config, smallest: int):
+    def __init__(
+        self, sets: list[list[_Prepared]], outputs: list[list[PointOutputs]], config: PointSegConfig, smallest: int
+    ):
         self.sets, self.outputs, self.smallest = sets, outputs, smallest
         self.grouping = replace(config.grouping, more_scales=(), min_points=smallest)
         self.scales: dict[tuple[float, float], list[list[list]]] = {}
