@@ -6,7 +6,10 @@ gather, ``max``) and in its textbook form (gather, concatenate, one linear map, 
 Both forms compute the same function with the same parameters
 (``tests/test_point_segmentation.py`` checks values and gradients), so this prints what the
 cheaper form saves: seconds per training step (``TrainConfig.scenes_per_step`` scenes,
-AdamW, deterministic algorithms on, as ``train`` runs them) and the ratio. The first step
+AdamW, deterministic algorithms on, as ``train`` runs them) and the ratio. A third row
+times the shipped form with torch's deterministic default of filling every new tensor with
+NaN, which ``training.engine.deterministic`` turns off (the same parameters either way,
+``tests/test_training_engine.py``). The first step
 of each form warms up and is not counted. Inference is not timed: without gradients the
 block takes the textbook form itself.
 """
@@ -23,6 +26,7 @@ from clutter_shape.segmentation import pointnet
 from clutter_shape.segmentation.config import PointSegConfig, TrainConfig
 from clutter_shape.segmentation.samples import load_samples
 from clutter_shape.segmentation.train import _batch, _Prepared, point_losses
+from clutter_shape.training.engine import deterministic
 
 
 def textbook_forward(self, features, points, neighbours, scale):
@@ -61,15 +65,22 @@ def main() -> None:
     points = np.mean([len(i.sample.points) for i in items])
     print(f"{len(items)} scenes of {args.split} ({points:.0f} points on average), {train.scenes_per_step} per step")
     current = pointnet.LocalAggregation.forward
-    torch.use_deterministic_algorithms(True)
     seconds = {}
-    for name, forward in (("textbook (concatenate, amax)", textbook_forward), ("shipped (project, max)", current)):
+    forms = (
+        ("textbook (concatenate, amax)", textbook_forward, False),
+        ("shipped, NaN fill of new tensors", current, True),
+        ("shipped (project, max), as train", current, False),
+    )
+    for name, forward, fill in forms:
         pointnet.LocalAggregation.forward = forward
-        seconds[name] = time_form(items, config, train, args.steps)
-        print(f"{name:30s} {seconds[name]:.3f} s per training step")
+        with deterministic():  # as train runs it; the middle row puts back torch's default fill
+            torch.utils.deterministic.fill_uninitialized_memory = fill
+            seconds[name] = time_form(items, config, train, args.steps)
+        print(f"{name:34s} {seconds[name]:.3f} s per training step")
     pointnet.LocalAggregation.forward = current
-    textbook, shipped = seconds.values()
+    textbook, filled, shipped = seconds.values()
     print(f"shipped / textbook: {shipped / textbook:.2f}x the time")
+    print(f"without / with the NaN fill: {shipped / filled:.2f}x the time")
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ from clutter_shape.segmentation.rgb.config import ImageTrainConfig, RGBSegConfig
 from clutter_shape.segmentation.rgb.data import load_view_images, network_input
 from clutter_shape.segmentation.rgb.network import ImageInstanceNet, assemble_masks
 from clutter_shape.segmentation.rgb.train import augment
+from clutter_shape.training.engine import deterministic
 
 
 def crop_loop_mask_loss(prototypes: torch.Tensor, coefficients: torch.Tensor, targets) -> torch.Tensor:
@@ -63,7 +64,6 @@ def main() -> None:
     config, train = RGBSegConfig(), ImageTrainConfig()
     views = load_view_images(scene_dirs(args.split)[: args.scenes], config.network, progress=False)
     print(f"{len(views)} views of {args.split}, {train.batch_size} per step, {torch.get_num_threads()} threads")
-    torch.use_deterministic_algorithms(True)
     batched = rgb_targets.box_cropped_mask_loss
     seconds = {}
     forms = (
@@ -73,7 +73,8 @@ def main() -> None:
     )
     for name, channels_last, mask_loss in forms:
         rgb_targets.box_cropped_mask_loss = mask_loss
-        seconds[name] = time_form(views, config, train, args.steps, channels_last)
+        with deterministic():  # as train runs it
+            seconds[name] = time_form(views, config, train, args.steps, channels_last)
         print(f"{name:34s} {seconds[name]:.3f} s per training step")
     rgb_targets.box_cropped_mask_loss = batched
     plain, loss_only, shipped = seconds.values()

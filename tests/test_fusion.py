@@ -15,6 +15,7 @@ from clutter_shape.errors import ClutterShapeError
 from clutter_shape.geometry.pointcloud import FusionConfig, fuse_scene, voxel_downsample
 from clutter_shape.geometry.projection import project_to_view
 from clutter_shape.geometry.transforms import transform_points
+from clutter_shape.geometry.voxels import unique_rows
 
 
 @pytest.fixture(scope="module")
@@ -65,6 +66,20 @@ def test_voxel_downsample_by_hand():
     assert tie.tolist() == [3]
     empty = voxel_downsample(np.zeros((0, 3)), np.zeros((0, 3), np.uint8), np.zeros(0, np.int32), 0.01)
     assert all(len(a) == 0 for a in empty)
+
+
+@pytest.mark.parametrize("spread", [40, 2**40])
+def test_packed_unique_rows_match_numpy(spread):
+    """Voxel cells packed into one key give ``np.unique(axis=0)``'s rows, inverse and counts,
+    in the same order; rows too wide to pack take numpy's own path."""
+    rows = np.random.default_rng(1).integers(-spread, spread, (5000, 3))
+    rows[::7] = rows[3]  # repeats
+    unique, inverse, counts = unique_rows(rows)
+    expected, expected_inverse, expected_counts = np.unique(rows, axis=0, return_inverse=True, return_counts=True)
+    assert np.array_equal(unique, expected)
+    assert np.array_equal(inverse, expected_inverse.reshape(-1))
+    assert np.array_equal(counts, expected_counts)
+    assert [len(a) for a in unique_rows(np.zeros((0, 3), np.int64))] == [0, 0, 0]
 
 
 def test_projection_finds_what_each_view_saw(scene, cloud):

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from clutter_shape.dataset.reader import SceneData, ViewData
+from clutter_shape.geometry.voxels import unique_rows, voxel_cells
 from clutter_shape.sim.config import WorkspaceConfig
 
 
@@ -107,16 +108,14 @@ def voxel_downsample(
     """
     if len(points) == 0:
         return (np.zeros((0, 3)), np.zeros((0, 3), np.uint8), np.zeros(0, np.int32), np.zeros(0, np.int32))
-    cells = np.floor(points / voxel_size).astype(np.int64)
-    _, inverse, counts = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
-    inverse = inverse.reshape(-1)
+    inverse, counts = voxel_cells(points, voxel_size)
     n = len(counts)
     centroids = np.stack([np.bincount(inverse, weights=points[:, j], minlength=n) for j in range(3)], axis=1)
     centroids /= counts[:, None]
     mean_colors = np.stack([np.bincount(inverse, weights=colors[:, j], minlength=n) for j in range(3)], axis=1)
     mean_colors = np.rint(mean_colors / counts[:, None]).astype(np.uint8)
     # Majority label: count (voxel, label) pairs, keep the most frequent pair per voxel.
-    pairs, pair_counts = np.unique(np.stack([inverse, labels.astype(np.int64)], axis=1), axis=0, return_counts=True)
+    pairs, _, pair_counts = unique_rows(np.stack([inverse, labels.astype(np.int64)], axis=1))
     order = np.lexsort((pairs[:, 1], -pair_counts, pairs[:, 0]))
     first = order[np.r_[True, pairs[order[1:], 0] != pairs[order[:-1], 0]]]
     majority = np.empty(n, dtype=np.int32)

@@ -76,11 +76,11 @@ class GroupingConfig:
 class TrainConfig:
     """Training of the point network (``clutter-shape train segmentation --method point``)."""
 
-    epochs: int = 10
+    epochs: int = 6
     """A `kinect` cloud holds about 1.7 times the points of an exact one (noise thickens
-    surfaces), so an epoch of 300 scenes takes about 2.45 min on 2 CPU cores; with fusing, the
-    refiner on `--refine-also data_more` and the tuning, 10 took 42.5 min in all (README).
-    9 epochs lost on the validation scenes (README), so the default stays."""
+    surfaces), so an epoch of 300 scenes takes about 3.3 min on 2 CPU cores. The model
+    shipped before trained 10 (about 33 min of a 70-min run with the local-geometry refiner
+    and the tuning); 6 keep README's command within issue 10's 45 minutes (README)."""
     stretch_range: tuple[float, float] = (0.8, 1.25)
     """Each training scene is stretched by a factor per axis drawn log-uniformly from this
     range (x and y about the workspace centre, z about the table), with its offsets: the
@@ -105,8 +105,10 @@ class GroupingTuningConfig:
     validation scenes after the backbone; the best mAP (then AP50) ships in the model.
     Not part of the training settings: a changed grid re-tunes a finished run on resume."""
 
-    link_radii: tuple[float, ...] = (0.004, 0.005, 0.006, 0.007)
-    """Metres; the first level's voxel is 4 mm."""
+    link_radii: tuple[float, ...] = (0.004, 0.005, 0.006)
+    """Metres; the first level's voxel is 4 mm. 7 mm was in the grid until the model shipped
+    before: on its 30 tuning scenes no 7 mm setting came within 0.14 mAP of the best single
+    one (0.445 against 0.590), and none was among the scales it added."""
     shift_tolerances: tuple[float, ...] = (0.0075, 0.01, 0.015, 0.02)
     """Metres."""
     min_points: tuple[int, ...] = (30, 60, 100)
@@ -131,7 +133,9 @@ class RefineConfig:
     points: int = 256
     """Points sampled from each proposal."""
     width: int = 128
-    epochs: int = 60
+    epochs: int = 40
+    """60 named more whole validation objects right than 30 (docs/training.md) but took
+    about 22 min with the local geometry; 40 fit the point training into 45 minutes."""
     scale_range: tuple[float, float] = (0.8, 1.25)
     """Each training proposal is stretched by a factor drawn log-uniformly from this range
     per axis (x and y alike half the time), so that an unseen instance a little longer,

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from clutter_shape.geometry.voxels import voxel_cells
+
 
 @dataclass(frozen=True, eq=False)
 class Hierarchy:
@@ -39,9 +41,7 @@ def knn_graph(points: np.ndarray, k: int) -> np.ndarray:
 
 def voxel_pool(points: np.ndarray, voxel_size: float) -> tuple[np.ndarray, np.ndarray]:
     """Centroids (m, 3) of the occupied voxels and the voxel (n,) of each point."""
-    cells = np.floor(points / voxel_size).astype(np.int64)
-    _, parent, counts = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
-    parent = parent.reshape(-1)
+    parent, counts = voxel_cells(points, voxel_size)
     centroids = np.stack([np.bincount(parent, weights=points[:, j], minlength=len(counts)) for j in range(3)], 1)
     return (centroids / counts[:, None]).astype(np.float32), parent.astype(np.int64)
 

@@ -40,13 +40,21 @@ from clutter_shape.training.checkpoint import checkpoint_path, read_checkpoint, 
 @contextlib.contextmanager
 def deterministic() -> Iterator[None]:
     """Scatter-style backward passes (neighbour gathers, max-pooling) otherwise add in a
-    thread-dependent order, and a seed would give a close but not identical model."""
+    thread-dependent order, and a seed would give a close but not identical model.
+
+    Deterministic mode also fills every new tensor with NaN by default, a guard against
+    reading uninitialised memory that no op here does: in a point training step that was
+    about 1500 fills and a sixth of the time, for the same parameters bit for bit
+    (``benchmarks/point_step.py``), so the fill is off while training."""
     before = torch.are_deterministic_algorithms_enabled()
+    fill_before = torch.utils.deterministic.fill_uninitialized_memory
     torch.use_deterministic_algorithms(True, warn_only=True)
+    torch.utils.deterministic.fill_uninitialized_memory = False
     try:
         yield
     finally:
         torch.use_deterministic_algorithms(before)
+        torch.utils.deterministic.fill_uninitialized_memory = fill_before
 
 
 def one_cycle(
