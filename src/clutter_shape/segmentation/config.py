@@ -133,9 +133,10 @@ class RefineConfig:
     points: int = 256
     """Points sampled from each proposal."""
     width: int = 128
-    epochs: int = 40
-    """60 named more whole validation objects right than 30 (docs/training.md) but took
-    about 22 min with the local geometry; 40 fit the point training into 45 minutes."""
+    epochs: int = 60
+    """40 epochs named 81.8% of the whole objects of the exact-depth validation scenes right
+    against 92.0% for 60 (`benchmarks/refiner_accuracy.py`), and lost 9.2 validation mAP
+    there (docs/training.md); 60 take about 15 min of the point training's 45."""
     scale_range: tuple[float, float] = (0.8, 1.25)
     """Each training proposal is stretched by a factor drawn log-uniformly from this range
     per axis (x and y alike half the time), so that an unseen instance a little longer,
