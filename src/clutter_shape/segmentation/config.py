@@ -76,11 +76,12 @@ class GroupingConfig:
 class TrainConfig:
     """Training of the point network (``clutter-shape train segmentation --method point``)."""
 
-    epochs: int = 6
+    epochs: int = 10
     """A `kinect` cloud holds about 1.7 times the points of an exact one (noise thickens
-    surfaces), so an epoch of 300 scenes takes about 3.3 min on 2 CPU cores. The model
-    shipped before trained 10 (about 33 min of a 70-min run with the local-geometry refiner
-    and the tuning); 6 keep README's command within issue 10's 45 minutes (README)."""
+    surfaces), so an epoch of 300 scenes takes 2.5-3.3 min on 2 CPU cores. Six epochs fit
+    README's point command into issue 10's 45 minutes (35.9 min with 40 refiner epochs) but
+    lost 4.1-6.3 mean validation mAP against the shipped model's 10 (docs/training.md), so
+    the default stays."""
     stretch_range: tuple[float, float] = (0.8, 1.25)
     """Each training scene is stretched by a factor per axis drawn log-uniformly from this
     range (x and y about the workspace centre, z about the table), with its offsets: the
@@ -105,10 +106,8 @@ class GroupingTuningConfig:
     validation scenes after the backbone; the best mAP (then AP50) ships in the model.
     Not part of the training settings: a changed grid re-tunes a finished run on resume."""
 
-    link_radii: tuple[float, ...] = (0.004, 0.005, 0.006)
-    """Metres; the first level's voxel is 4 mm. 7 mm was in the grid until the model shipped
-    before: on its 30 tuning scenes no 7 mm setting came within 0.14 mAP of the best single
-    one (0.445 against 0.590), and none was among the scales it added."""
+    link_radii: tuple[float, ...] = (0.004, 0.005, 0.006, 0.007)
+    """Metres; the first level's voxel is 4 mm."""
     shift_tolerances: tuple[float, ...] = (0.0075, 0.01, 0.015, 0.02)
     """Metres."""
     min_points: tuple[int, ...] = (30, 60, 100)
@@ -134,9 +133,9 @@ class RefineConfig:
     """Points sampled from each proposal."""
     width: int = 128
     epochs: int = 60
-    """40 epochs named 81.8% of the whole objects of the exact-depth validation scenes right
-    against 92.0% for 60 (`benchmarks/refiner_accuracy.py`), and lost 9.2 validation mAP
-    there (docs/training.md); 60 take about 15 min of the point training's 45."""
+    """With the local geometry, 60 epochs take 15-20 min on 2 CPU cores. 40 named 81.8% of
+    the whole objects of the exact-depth validation scenes right against 92.0% for the
+    shipped model's 60 (`benchmarks/refiner_accuracy.py`, docs/training.md)."""
     scale_range: tuple[float, float] = (0.8, 1.25)
     """Each training proposal is stretched by a factor drawn log-uniformly from this range
     per axis (x and y alike half the time), so that an unseen instance a little longer,
