@@ -164,7 +164,7 @@ def test_the_two_chamfer_paths_agree():
 
 
 def test_deterministic_mode_skips_the_nan_fill_and_trains_the_same_point_network():
-    """Training runs without torch's NaN fill of new tensors (a sixth of a point step); the
+    """Training runs without torch's NaN fill of new tensors (about 12% of a point step); the
     parameters after a few steps are the same bit for bit, and the settings come back."""
     from clutter_shape.segmentation.config import PointNetConfig
     from clutter_shape.segmentation.hierarchy import build_hierarchy

@@ -1,11 +1,11 @@
 """Voxel cells of a cloud: which points share a voxel, in x-major voxel order.
 
 ``np.unique(cells, axis=0)`` gives the answer but sorts the (n, 3) rows as opaque byte
-strings, about 0.25 s for a fused scene's million pixels; the same rows packed into one
-int64 key (per-axis offsets from the minimum, mixed radix) sort as plain integers in the
-same lexicographic order, several times faster. Fusing and the voxel hierarchy both pool
-this way, so training fuses its scenes and inference builds its hierarchy in less time,
-with the same output.
+strings; the same rows packed into one int64 key (per-axis offsets from the minimum, mixed
+radix) sort as plain integers in the same lexicographic order. Fusing and the voxel
+hierarchy both pool this way: the same arrays, and fusing a scene with its hierarchy takes
+0.67x the time (``benchmarks/fusion.py``), for training's hundreds of scenes and for
+inference alike.
 """
 
 from __future__ import annotations

@@ -44,8 +44,8 @@ def deterministic() -> Iterator[None]:
 
     Deterministic mode also fills every new tensor with NaN by default, a guard against
     reading uninitialised memory that no op here does: in a point training step that was
-    about 1500 fills and a sixth of the time, for the same parameters bit for bit
-    (``benchmarks/point_step.py``), so the fill is off while training."""
+    about 1500 fills and 12% of the time (``benchmarks/point_step.py``), for the same
+    parameters bit for bit, so the fill is off while training."""
     before = torch.are_deterministic_algorithms_enabled()
     fill_before = torch.utils.deterministic.fill_uninitialized_memory
     torch.use_deterministic_algorithms(True, warn_only=True)
