@@ -137,7 +137,8 @@ def test_training_runs_validates_and_resumes(tiny_dataset, tmp_path):
     grid = GroupingTuningConfig(link_radii=(0.005, 0.007), shift_tolerances=(0.01, 0.02), min_points=(30,))
     first = train_point_segmentation(tiny_dataset, tmp_path / "a.pt", config, SMALL, progress=False, tuning=grid)
     assert [h["epoch"] for h in first["history"]] == [1, 2]
-    assert all(0.0 <= h["mAP"] <= 1.0 for h in first["history"])
+    assert config.validate_every > 2 and "mAP" not in first["history"][0]  # only the last epoch validates
+    assert 0.0 <= first["history"][1]["mAP"] <= 1.0
     assert first["history"][1]["total"] < first["history"][0]["total"] + 1.0
     assert (tmp_path / "a.pt.checkpoint").is_file()
     model = load_model(tmp_path / "a.pt")
@@ -314,6 +315,28 @@ def test_refiner_proposals_are_stretched_within_the_range():
     same = np.isclose(drawn[:, 0], drawn[:, 1])
     assert 0.4 < same.mean() < 0.6  # x and y alike half the time, else independent
     assert np.log(drawn[:, 2]).std() > 0.1 and abs(np.log(drawn[:, 2]).mean()) < 0.03
+
+
+def test_the_refiner_trains_the_same_with_its_batches_drawn_ahead(tiny_dataset, monkeypatch):
+    """The refiner draws its next batch in a thread while one trains; one thread draws them
+    in order, so the weights are those of a plain loop, bit for bit."""
+    from clutter_shape.dataset.reader import scene_dirs
+    from clutter_shape.segmentation import refine
+    from clutter_shape.segmentation.samples import load_samples
+    from clutter_shape.training.engine import deterministic
+
+    examples = refine.ProposalExamples(load_samples(scene_dirs(tiny_dataset / "train")[:2]), 30, (0.8, 1.25))
+    config = RefineConfig(width=16, epochs=2, batch=3, points=64)
+
+    def trained() -> list[torch.Tensor]:
+        with deterministic():
+            return list(refine.train_refiner(examples, len(CATEGORY_NAMES), config, "cpu").state_dict().values())
+
+    ahead = trained()
+    monkeypatch.setattr(refine, "prefetched", lambda make, items: map(make, items))
+    plain = trained()
+    assert len(examples) > 2 * config.batch
+    assert all(torch.equal(a, b) for a, b in zip(ahead, plain, strict=True))
 
 
 def test_a_stretched_training_scene_keeps_its_offsets_pointing_at_the_centres(tiny_dataset):

@@ -14,6 +14,7 @@ from clutter_shape.errors import ClutterShapeError
 from clutter_shape.evaluation.chamfer import chamfer_distance as evaluation_chamfer
 from clutter_shape.geometry.chamfer import chamfer_distance, chamfer_torch
 from clutter_shape.training import CHECKPOINT_FORMAT, Batch, Epochs, Once, Run, checkpoint_path, fit
+from clutter_shape.training.prefetch import prefetched
 
 
 @dataclass
@@ -54,10 +55,17 @@ class TinyHooks:
         return {"val_mse": float((network(self.x).squeeze(1) - self.y).square().mean())}
 
     def summary(self, record: dict) -> str:
-        return f"mse {record['mse']:.3f} | val {record['val_mse']:.3f}"
+        return f"mse {record['mse']:.3f} | val {record.get('val_mse', float('nan')):.3f}"
 
 
-def _fit(out: Path, hooks: TinyHooks, train: TinyTrain | None = None, calls: list | None = None, prepare_settings=None):
+def _fit(
+    out: Path,
+    hooks: TinyHooks,
+    train: TinyTrain | None = None,
+    calls: list | None = None,
+    prepare_settings=None,
+    validate_every: int = 1,
+):
     train = train or TinyTrain()
     run = Run(out.parent, out, train, [out.parent], [], progress=False, settings={"train": vars(train).copy()})
 
@@ -76,7 +84,7 @@ def _fit(out: Path, hooks: TinyHooks, train: TinyTrain | None = None, calls: lis
     stages = [
         Once("prepare", prepare, restore, settings=prepare_settings),
         Once("set offset", keep_offset),
-        Epochs("net", hooks, train.epochs, 8, train.learning_rate, 1e-4),
+        Epochs("net", hooks, train.epochs, 8, train.learning_rate, 1e-4, validate_every),
     ]
     return fit(run, stages)
 
@@ -105,6 +113,39 @@ def test_resume_after_an_interrupted_epoch_gives_the_same_weights(tmp_path):
     again = _fit(tmp_path / "b.pt", TinyHooks(stop_at=(0, 0)))  # all done: no step is taken
     assert again.trained["net"].history == whole.trained["net"].history
     assert again.trained["net"].metrics == {"val_mse": whole.trained["net"].history[-1]["val_mse"]}
+
+
+@pytest.mark.parametrize("every, validated", [(2, [2, 4, 5]), (0, [5])])
+def test_validation_every_few_epochs_and_after_the_last_trains_the_same(tmp_path, every, validated):
+    whole = _fit(tmp_path / "a.pt", TinyHooks(), TinyTrain(epochs=5))
+    sparse = _fit(tmp_path / "b.pt", TinyHooks(), TinyTrain(epochs=5), validate_every=every)
+    history = sparse.trained["net"].history
+    assert [h["epoch"] for h in history if "val_mse" in h] == validated
+    assert all("mse" in h for h in history)
+    assert sparse.trained["net"].metrics == {"val_mse": whole.trained["net"].history[-1]["val_mse"]}
+    for a, b in zip(whole.trained["net"].network.parameters(), sparse.trained["net"].network.parameters(), strict=True):
+        assert torch.equal(a, b)
+
+
+def test_prefetched_batches_come_in_order_with_the_same_draws():
+    def draws() -> np.random.Generator:
+        return np.random.default_rng(7)
+
+    rng = draws()
+    ahead = list(prefetched(lambda n: rng.normal(size=n), range(1, 30)))
+    rng = draws()
+    assert all(np.array_equal(a, rng.normal(size=n)) for n, a in zip(range(1, 30), ahead, strict=True))
+    assert list(prefetched(lambda n: n, [])) == []
+
+    def fails_at_three(n: int) -> int:
+        if n == 3:
+            raise ValueError("three")
+        return n
+
+    seen = []
+    with pytest.raises(ValueError, match="three"):
+        seen.extend(prefetched(fails_at_three, range(6)))
+    assert seen == [0, 1, 2]
 
 
 def test_a_kept_stage_with_changed_settings_runs_again_and_later_stages_are_kept(tmp_path):

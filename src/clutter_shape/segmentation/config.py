@@ -96,7 +96,12 @@ class TrainConfig:
     max_train_scenes: int = 300
     """Use at most this many scenes of the training split (the first ones)."""
     val_scenes: int = 10
-    """Scenes of the validation split scored (mAP) after each epoch."""
+    """Scenes of the validation split scored (mAP) after each epoch that validates."""
+    validate_every: int = 5
+    """Validate the backbone after every this many epochs and after the last (0: the last
+    alone). Each validation groups the 10 validation scenes with the untuned grouping and
+    the refiner, 8-12 s on 2 CPU cores, and the untuned figure says little (the tuning
+    after the epochs picks the grouping): every epoch, it was 1.5-2 min of README's command."""
     device: str = "cpu"
 
 

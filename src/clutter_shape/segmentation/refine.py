@@ -19,6 +19,7 @@ from clutter_shape.geometry.transforms import MIRROR_X, rotation_z
 from clutter_shape.segmentation.augment import is_identity, stretch_factors
 from clutter_shape.segmentation.config import RefineConfig
 from clutter_shape.segmentation.samples import CloudSample
+from clutter_shape.training.prefetch import prefetched
 
 LOCAL_SCALE = 0.1
 """Proposal coordinates enter the network in units of 10 cm (sizes stay metric)."""
@@ -177,13 +178,18 @@ def train_refiner(
         rng = np.random.default_rng([config.seed, epoch])
         order = rng.permutation(len(examples))
         correct = total = 0
-        for start in range(0, len(order), config.batch):
-            batch = [examples.draw(int(i), rng, config.points) for i in order[start : start + config.batch]]
-            if len(batch) < 2:
+
+        def draw(start: int, rng: np.random.Generator = rng, order: np.ndarray = order) -> tuple[np.ndarray, ...]:
+            drawn = [examples.draw(int(i), rng, config.points) for i in order[start : start + config.batch]]
+            return tuple(np.stack(column) for column in zip(*drawn, strict=True))
+
+        # The next batch is drawn while this one trains (one thread, in order: the same draws).
+        for features, target, iou in prefetched(draw, range(0, len(order), config.batch)):
+            if len(target) < 2:
                 continue
-            features = torch.from_numpy(np.stack([b[0] for b in batch])).to(device)
-            target = torch.tensor([b[1] for b in batch], device=device)
-            iou = torch.tensor([b[2] for b in batch], dtype=torch.float32, device=device)
+            features = torch.from_numpy(features).to(device)
+            target = torch.from_numpy(target).to(device)
+            iou = torch.from_numpy(iou.astype(np.float32)).to(device)
             logits, predicted_iou = network(features)
             loss = nn.functional.cross_entropy(logits, target) + nn.functional.smooth_l1_loss(
                 predicted_iou, iou, beta=0.1
@@ -193,7 +199,7 @@ def train_refiner(
             optimizer.step()
             scheduler.step()
             correct += int((logits.argmax(1) == target).sum())
-            total += len(batch)
+            total += len(target)
         if progress is not None:
             progress(f"refiner epoch {epoch + 1}/{config.epochs}: accuracy {100 * correct / max(total, 1):.1f}%")
     return network.eval()

@@ -327,7 +327,15 @@ def train_point_segmentation(
         run,
         [
             Once("refiner", hooks.train_refiner, hooks.restore_refiner, settings=refine_settings),
-            Epochs("backbone", hooks, train.epochs, train.scenes_per_step, train.learning_rate, train.weight_decay),
+            Epochs(
+                "backbone",
+                hooks,
+                train.epochs,
+                train.scenes_per_step,
+                train.learning_rate,
+                train.weight_decay,
+                validate_every=train.validate_every,
+            ),
             Once("grouping tuning", hooks.tune),
         ],
     )
@@ -427,10 +435,11 @@ class _PointHooks:
         return {"best": best, "tuning": tuning}
 
     def summary(self, record: dict) -> str:
-        return (
-            f"loss {record['total']:.3f} (semantic {record['semantic']:.3f}, offset {record['offset']:.3f}) | "
-            f"val mAP {100 * record['mAP']:.1f} AP25 {100 * record['AP25']:.1f} AP50 {100 * record['AP50']:.1f}"
-        )
+        losses = f"loss {record['total']:.3f} (semantic {record['semantic']:.3f}, offset {record['offset']:.3f})"
+        if "mAP" not in record:  # an epoch that does not validate (TrainConfig.validate_every)
+            return losses
+        scores = " ".join(f"{name} {100 * record[name]:.1f}" for name in ("mAP", "AP25", "AP50"))
+        return f"{losses} | val {scores}"
 
 
 def _same_run(saved: dict, current: dict) -> bool:

@@ -156,6 +156,9 @@ class Epochs:
     batch_size: int
     learning_rate: float
     weight_decay: float
+    validate_every: int = 1
+    """Validate after every this many epochs, and always after the last (0: the last alone).
+    An epoch without validation has only its losses in the history."""
 
 
 @dataclass
@@ -287,11 +290,13 @@ def _epochs(run: Run, stage: Epochs, done: dict, result: Fit) -> Trained:
             logs.append(values)
             name, value = next(iter(values.items()))
             bar.set_postfix_str(f"{name} {value:.3f}")
-        network.eval()
-        with torch.no_grad():
-            metrics = hooks.validate(network)
-        network.train()
-        record = {"epoch": epoch + 1, **{k: float(np.mean([v[k] for v in logs])) for k in logs[0]}, **metrics}
+        validated = {}
+        if _validates(stage, epoch + 1):
+            network.eval()
+            with torch.no_grad():
+                metrics = validated = hooks.validate(network)
+            network.train()
+        record = {"epoch": epoch + 1, **{k: float(np.mean([v[k] for v in logs])) for k in logs[0]}, **validated}
         history.append(record)
         run.say(f"epoch {epoch + 1}: {hooks.summary(record)}")
         done[stage.name] = {
@@ -305,3 +310,9 @@ def _epochs(run: Run, stage: Epochs, done: dict, result: Fit) -> Trained:
         }
         _save(run, done, result)
     return Trained(network.eval(), history, metrics, first)
+
+
+def _validates(stage: Epochs, epoch: int) -> bool:
+    """Whether ``stage`` validates after ``epoch`` (counted from 1)."""
+    every = stage.validate_every
+    return epoch == stage.epochs or (every > 0 and epoch % every == 0)
