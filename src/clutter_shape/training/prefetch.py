@@ -5,7 +5,8 @@ examples) and part in torch, which releases the GIL. One background thread that 
 batch i + 1 while the caller trains on batch i hides the first part behind the second.
 The batches are made in order by that single thread, so a random generator that only
 ``make`` uses draws the same numbers in the same order as a plain loop: the trained
-network is the same bit for bit (``tests/test_training_engine.py``).
+network is the same bit for bit (``tests/test_point_segmentation.py`` trains the refiner both
+ways; ``tests/test_training_engine.py`` checks the order and the draws).
 """
 
 from __future__ import annotations
