@@ -35,3 +35,26 @@ def scene_digest(scene_dir: Path) -> dict[str, str]:
         else:
             out[name] = hashlib.sha256(path.read_bytes()).hexdigest()
     return out
+
+
+def assert_same_json(actual: object, expected: object, where: str = "", tolerance: float = 1e-9) -> None:
+    """Equal structure, keys, strings and integers; floats equal to ``tolerance`` (absolute
+    and relative).
+
+    Poses pass through small matrix products, and NumPy hands those to OpenBLAS, whose
+    kernels differ by CPU (AVX2 against AVX-512): the last bits of a pose differ between
+    machines while every pixel agrees, so a JSON file's text cannot be a machine-free digest.
+    """
+    if isinstance(expected, float) or isinstance(actual, float):
+        assert isinstance(actual, (int, float)) and isinstance(expected, (int, float)), where
+        assert abs(actual - expected) <= tolerance * max(1.0, abs(expected)), f"{where}: {actual!r} != {expected!r}"
+    elif isinstance(expected, dict):
+        assert isinstance(actual, dict) and sorted(actual) == sorted(expected), where
+        for key, value in expected.items():
+            assert_same_json(actual[key], value, f"{where}.{key}", tolerance)
+    elif isinstance(expected, list):
+        assert isinstance(actual, list) and len(actual) == len(expected), where
+        for index, (a, e) in enumerate(zip(actual, expected, strict=True)):
+            assert_same_json(a, e, f"{where}[{index}]", tolerance)
+    else:
+        assert actual == expected and type(actual) is type(expected), f"{where}: {actual!r} != {expected!r}"

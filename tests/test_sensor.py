@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import IDEAL
-from scene_digest import scene_digest
+from scene_digest import assert_same_json, scene_digest
 
 from clutter_shape.geometry.camera import Camera
 from clutter_shape.sim.generate import generate_split
@@ -136,14 +136,43 @@ def test_ideal_returns_the_render_untouched():
     assert out_rgb is rgb and out_depth is depth
 
 
+POSE_FILES = ("scene_gt.json", "scene_objects.json")
+"""Files whose floats are compared to 1e-9, not by digest (``assert_same_json`` says why)."""
+
+
 def test_ideal_ycb_scenes_are_those_of_before(tmp_path):
     """``--sensor ideal`` with the YCB library alone gives what the simulator wrote before
-    the sensor model and the procedural library existed (digests made at 327a315)."""
-    reference = json.loads((DATA / "ideal_ycb_digest.json").read_text())
+    the sensor model and the procedural library existed: every image, depth, mask and
+    point set by digest (made at 327a315), the pose files' values to 1e-9 (their text
+    differs in the last bits between an AVX2 and an AVX-512 machine, the pixels do not)."""
+    digests = json.loads((DATA / "ideal_ycb_digest.json").read_text())["scenes"]
+    values = json.loads((DATA / "ideal_ycb_json.json").read_text())["scenes"]
     root = tmp_path / "data"
     generate_split(root, "train", scenes=2, objects=(3, 5), seed=5, library_path="ycb", config=IDEAL, progress=False)
-    for scene, digest in reference["scenes"].items():
-        assert scene_digest(root / "train" / scene) == digest
+    assert sorted(digests) == sorted(values) == ["000000", "000001"]
+    for scene, digest in digests.items():
+        scene_dir = root / "train" / scene
+        actual = scene_digest(scene_dir)
+        assert sorted(actual) == sorted(digest)
+        assert {k: v for k, v in actual.items() if k not in POSE_FILES} == {
+            k: v for k, v in digest.items() if k not in POSE_FILES
+        }
+        for name in POSE_FILES:
+            assert_same_json(json.loads((scene_dir / name).read_text()), values[scene][name], f"{scene}/{name}")
+
+
+def test_pose_files_are_compared_to_their_last_meaningful_digit():
+    """The comparison the test above makes of pose files does fail on a real difference."""
+    reference = json.loads((DATA / "ideal_ycb_json.json").read_text())["scenes"]["000000"]["scene_gt.json"]
+    assert_same_json(json.loads(json.dumps(reference)), reference)
+    moved = json.loads(json.dumps(reference))
+    moved["0"][0]["cam_t_m2c"][2] += 1e-3  # a micrometre, in BOP's millimetres
+    with pytest.raises(AssertionError, match="cam_t_m2c"):
+        assert_same_json(moved, reference)
+    renamed = json.loads(json.dumps(reference))
+    renamed["0"][0]["obj_id"] += 1
+    with pytest.raises(AssertionError, match="obj_id"):
+        assert_same_json(renamed, reference)
 
 
 def test_kinect_scenes_are_deterministic_and_noisy(tmp_path):
