@@ -2,10 +2,12 @@
 
     python benchmarks/estimate.py data/test_hard [--model FILE] [--scenes 10] [--deform full] [--refine-steps 8]
     python benchmarks/estimate.py data/test_hard --no-variants   # main templates only: the variants' cost
+    python benchmarks/estimate.py data/test_hard --no-surface-fit   # the paper's estimate: the fit's cost
 
 For each scene the instances are taken from the ground-truth masks of the fused cloud
 (read + fuse is timed apart, as `segment` does it too), then each is estimated as the command
-does it: canonicalise, one batched network pass, deform, sample 4096 points, place in the world.
+does it: canonicalise, one batched network pass, deform, fit the surface, sample 4096 points,
+place in the world.
 Writing the PLY files is timed separately. The first scene warms up and is not counted.
 Target (issue 4, 2-core CPU): <= 30 ms per object.
 """
@@ -38,6 +40,7 @@ def main() -> None:
     parser.add_argument("--refine-steps", type=int, default=EstimateConfig().refine.steps)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--no-variants", action="store_true", help="deform only each category's main template")
+    parser.add_argument("--no-surface-fit", action="store_true", help="leave the deformed template unfitted")
     args = parser.parse_args()
 
     defaults = EstimateConfig()
@@ -45,6 +48,7 @@ def main() -> None:
         defaults,
         refine=replace(defaults.refine, steps=args.refine_steps),
         choice=replace(defaults.choice, variants=not args.no_variants),
+        surface_fit=replace(defaults.surface_fit, enabled=not args.no_surface_fit),
     )
     estimator = ShapeEstimator(args.model, args.deform, config, device=args.device)
     dirs = scene_dirs(args.split)[: args.scenes + 1]

@@ -81,11 +81,37 @@ def test_estimate_writes_the_spec_files(ten_object_scene, untrained_model, tmp_p
 
 
 def test_deform_none_places_the_template(ten_object_scene, untrained_model, tmp_path):
-    assert estimate(ten_object_scene, tmp_path / "p", untrained_model, "--segmentation", "gt", "--deform", "none") == 0
+    """``--deform none --no-surface-fit`` is the paper's undeformed template; the surface fit,
+    on by default, then moves it onto the observed points (and says so in objects.json)."""
+    assert (
+        estimate(
+            ten_object_scene,
+            tmp_path / "p",
+            untrained_model,
+            "--segmentation",
+            "gt",
+            "--deform",
+            "none",
+            "--no-surface-fit",
+        )
+        == 0
+    )
     templates = load_templates()
-    for obj in load_estimates(tmp_path / "p"):
+    placed = load_estimates(tmp_path / "p")
+    for obj in placed:
         assert obj.scale == (1.0, 1.0, 1.0) and obj.surface == 0.0
         assert np.allclose(obj.extent, templates[obj.category].extent, atol=1e-6)
+    assert estimate(ten_object_scene, tmp_path / "f", untrained_model, "--segmentation", "gt", "--deform", "none") == 0
+    fitted = load_estimates(tmp_path / "f")
+    assert [o.category for o in fitted] == [o.category for o in placed]
+    assert all(o.scale == (1.0, 1.0, 1.0) for o in fitted)
+    assert (
+        sum(not np.allclose(f.extent, p.extent, atol=1e-4) for f, p in zip(fitted, placed, strict=True))
+        > len(placed) // 2
+    )
+    method = json.loads((tmp_path / "f" / "objects.json").read_text())["method"]
+    assert method["surface_fit"]["enabled"] is True
+    assert json.loads((tmp_path / "p" / "objects.json").read_text())["method"]["surface_fit"]["enabled"] is False
 
 
 def test_small_instances_are_skipped_and_counted(capfd, ten_object_scene, untrained_model, tmp_path):
@@ -171,6 +197,10 @@ def test_bad_input_is_a_one_line_error(capsys, ten_object_scene, untrained_model
     one_line_error(capsys, [*args[:-1], str(tmp_path / "bad.pt"), "--segmentation", "gt"], "cannot read shape model")
     same = ["estimate", str(ten_object_scene), "--out", str(tmp_path / "seg"), "--model", str(untrained_model)]
     one_line_error(capsys, [*same, "--segmentation", str(tmp_path / "seg")], "must differ")
+    gt = [*args, "--segmentation", "gt"]
+    one_line_error(capsys, [*gt, "--surface-fit-radius", "0"], "--surface-fit-radius must be above 0")
+    one_line_error(capsys, [*gt, "--surface-fit-smoothness", "-1"], "--surface-fit-smoothness must be 0 or more")
+    assert not (tmp_path / "p").exists()
 
 
 def test_true_positives_match_one_to_one_by_score():
@@ -256,30 +286,21 @@ def test_training_runs_validates_and_resumes(tiny_dataset, tmp_path, monkeypatch
 
 def test_the_shipped_model_beats_the_template(ten_object_dataset, tmp_path):
     """The model `estimate` uses by default, trained by `train shape` (README): on a fresh scene
-    of held-out instances its shapes are closer to the truth than the undeformed template."""
+    of held-out instances its shapes are closer to the truth than the undeformed template,
+    and closer still after the surface fit (the default)."""
     assert SHIPPED_SHAPE_MODEL.is_file()
     scene_dir = ten_object_dataset / "test" / "000000"
     scene = load_scene(scene_dir)
     totals = {}
-    for mode in ("none", "full"):
-        assert (
-            main(
-                [
-                    "estimate",
-                    str(scene_dir),
-                    "--segmentation",
-                    "gt",
-                    "--deform",
-                    mode,
-                    "--out",
-                    str(tmp_path / mode),
-                    "--quiet",
-                ]
-            )
-            == 0
-        )
-        by_pose = {o.T_world_obj.tobytes(): o for o in load_estimates(tmp_path / mode)}
-        totals[mode] = np.mean(
+    for name, flags in (
+        ("none", ["--deform", "none", "--no-surface-fit"]),
+        ("cage", ["--no-surface-fit"]),
+        ("full", []),
+    ):
+        out = tmp_path / name
+        assert main(["estimate", str(scene_dir), "--segmentation", "gt", "--out", str(out), "--quiet", *flags]) == 0
+        by_pose = {o.T_world_obj.tobytes(): o for o in load_estimates(out)}
+        totals[name] = np.mean(
             [
                 chamfer_distance(
                     by_pose[o.T_world_obj.tobytes()].shape_points,
@@ -289,4 +310,5 @@ def test_the_shipped_model_beats_the_template(ten_object_dataset, tmp_path):
                 if o.T_world_obj.tobytes() in by_pose
             ]
         )
-    assert totals["full"] < 0.85 * totals["none"], totals
+    assert totals["cage"] < 0.85 * totals["none"], totals
+    assert totals["full"] < totals["cage"], totals  # the surface fit after the box cage

@@ -29,6 +29,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "under 'skipped' in objects.json; the segmentation written beside it drops them, so PRED must be "
         "another folder than the segmentation read.",
     )
+    defaults = EstimateConfig()
     parser.add_argument("scene", type=Path, help="scene folder, or a split folder of scenes")
     parser.add_argument(
         "--segmentation", required=True, help="'gt' (the ground-truth masks) or a folder with segmentation.npz"
@@ -48,7 +49,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--refine-steps",
         type=int,
-        default=EstimateConfig().refine.steps,
+        default=defaults.refine.steps,
         help="test-time fitting steps of the parameters to the observed points (default %(default)s; 0: the "
         "network's estimate as it is)",
     )
@@ -58,19 +59,43 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="deform only each category's main template (default: also its variants, e.g. bottle.sprayer, "
         "keeping the one that fits the observed points best)",
     )
-    parser.add_argument(
+    _float_option(
+        parser,
         "--variant-weight",
-        type=float,
-        metavar="W",
-        default=EstimateConfig().choice.weight,
-        help="in that choice, the weight of the template surface's distance to the observed points, capped "
-        "at 1 cm, against the observed points' distance to the surface (default %(default)s)",
+        "W",
+        defaults.choice.weight,
+        "in that choice, the weight of the template surface's distance to the observed points, capped "
+        "at 1 cm, against the observed points' distance to the surface",
+    )
+    parser.add_argument(
+        "--no-surface-fit",
+        action="store_true",
+        help="keep the template as the box cage and surface factor leave it (the paper's method; default: then "
+        "move its vertices along their normals onto the observed points, smoothly)",
+    )
+    _float_option(
+        parser,
+        "--surface-fit-radius",
+        "M",
+        defaults.surface_fit.radius,
+        "observed points farther than this from the template (m) pull nothing",
+    )
+    _float_option(
+        parser,
+        "--surface-fit-smoothness",
+        "L",
+        defaults.surface_fit.smoothness,
+        "weight of the mesh Laplacian in that fit: higher moves neighbours more alike",
     )
     parser.add_argument("--out", type=Path, required=True, help="prediction folder")
     parser.add_argument("--model", type=Path, help="shape model file (default: the shipped model)")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--quiet", action="store_true", help="no progress bar or warnings")
     parser.set_defaults(run=run)
+
+
+def _float_option(parser: argparse.ArgumentParser, flag: str, metavar: str, default: float, text: str) -> None:
+    parser.add_argument(flag, type=float, metavar=metavar, default=default, help=f"{text} (default %(default)s)")
 
 
 def _jobs(args: argparse.Namespace) -> list[tuple[Path, Path | None, Path]]:
@@ -107,12 +132,22 @@ def run(args: argparse.Namespace) -> int:
         raise ClutterShapeError(f"--refine-steps must be 0 or more, got {args.refine_steps}")
     if not args.variant_weight >= 0:
         raise ClutterShapeError(f"--variant-weight must be 0 or more, got {args.variant_weight}")
+    if not args.surface_fit_radius > 0:
+        raise ClutterShapeError(f"--surface-fit-radius must be above 0, got {args.surface_fit_radius}")
+    if not args.surface_fit_smoothness >= 0:
+        raise ClutterShapeError(f"--surface-fit-smoothness must be 0 or more, got {args.surface_fit_smoothness}")
     jobs = _jobs(args)
     defaults = EstimateConfig()
     config = replace(
         defaults,
         refine=replace(defaults.refine, steps=args.refine_steps),
         choice=replace(defaults.choice, variants=not args.no_variants, weight=args.variant_weight),
+        surface_fit=replace(
+            defaults.surface_fit,
+            enabled=not args.no_surface_fit,
+            radius=args.surface_fit_radius,
+            smoothness=args.surface_fit_smoothness,
+        ),
     )
     estimator = ShapeEstimator(args.model, args.deform, config, device=args.device)
     model_path = Path(args.model or SHIPPED_SHAPE_MODEL)
@@ -122,6 +157,7 @@ def run(args: argparse.Namespace) -> int:
         "pose": args.pose,
         "refine": asdict(config.refine),
         "template_choice": asdict(config.choice),
+        "surface_fit": asdict(config.surface_fit),
         "model": str(model_path),
         "model_sha256": hashlib.sha256(model_path.read_bytes()).hexdigest(),
     }

@@ -145,6 +145,26 @@ class TemplateChoiceConfig:
 
 
 @dataclass(frozen=True)
+class SurfaceFitConfig:
+    """Moving the deformed template's vertices onto the observed points (``shape.surface_fit``)."""
+
+    enabled: bool = True
+    """False: the template as the box cage and surface factor leave it (``estimate --no-surface-fit``)."""
+    radius: float = 0.02
+    """Observed points farther than this (m) from every template vertex pull nothing. Chosen
+    on the validation scenes with the other three (docs/shape-estimation.md): 5 mm and 1 cm
+    reach too few of a wrong template's vertices, 3 cm starts to pull on what is not there."""
+    count_cap: float = 4.0
+    """A vertex that explains this many observed points has full weight; fewer, less."""
+    smoothness: float = 0.5
+    """lambda: weight of the mesh Laplacian (neighbouring vertices move alike, which also
+    averages the sensor's noise); 0 follows every point, 2 and more smooth real detail away."""
+    decay: float = 0.001
+    """mu: how strongly an offset fades towards zero away from the observations (above 0, so
+    a region no point reaches has a defined offset)."""
+
+
+@dataclass(frozen=True)
 class EstimateConfig:
     """Settings of ``estimate``."""
 
@@ -155,6 +175,7 @@ class EstimateConfig:
     seed: int = 0
     refine: RefineFitConfig = field(default_factory=RefineFitConfig)
     choice: TemplateChoiceConfig = field(default_factory=TemplateChoiceConfig)
+    surface_fit: SurfaceFitConfig = field(default_factory=SurfaceFitConfig)
 
 
 @dataclass(frozen=True)

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import scipy.sparse as sparse
 import torch
 
 from clutter_shape.dataset.predictions import Segmentation
@@ -21,6 +22,7 @@ from clutter_shape.shape.model_io import load_shape_model
 from clutter_shape.shape.pose import PoseSource, Segment
 from clutter_shape.shape.refine import refine_parameters, template_fit
 from clutter_shape.shape.samples import fixed_count
+from clutter_shape.shape.surface_fit import fit_surface, mesh_laplacian
 
 
 @dataclass
@@ -77,6 +79,13 @@ class ShapeEstimator:
         self.device = device
         self.bank = self.model.bank(self.config.shape_points, self.config.seed)
         self.fit_bank = self.model.bank(self.config.refine.samples, self.config.refine.seed)
+        self._laplacians: dict[str, sparse.csr_matrix] = {}
+
+    def _laplacian(self, key: str) -> sparse.csr_matrix:
+        """The surface fit's mesh Laplacian of a template, built on first use."""
+        if key not in self._laplacians:
+            self._laplacians[key] = mesh_laplacian(self.bank.faces[key].numpy(), len(self.bank.vertices[key]))
+        return self._laplacians[key]
 
     def _candidates(self, category: str) -> list[str]:
         """The template keys tried for a category: all of them, or the main one alone."""
@@ -170,6 +179,16 @@ class ShapeEstimator:
             a = torch.from_numpy(scale[k : k + 1]).float()
             e = torch.from_numpy(surface[k : k + 1]).float()
             vertices = deform(self.bank.vertices[key], a, e)
+            if self.config.surface_fit.enabled:
+                observed = transform_points(invert_transform(pose), segment.points)
+                fitted = fit_surface(
+                    vertices[0].numpy(),
+                    self.bank.faces[key].numpy(),
+                    observed,
+                    self.config.surface_fit,
+                    self._laplacian(key),
+                )
+                vertices = torch.from_numpy(fitted.astype(np.float32))[None]
             samples = self.bank.samplers[key](vertices)[0].numpy()
             vertices = vertices[0].numpy()
             result.objects.append(
