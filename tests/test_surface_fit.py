@@ -4,6 +4,7 @@ its unseen side stays where the template put it, and the mesh stays watertight."
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import trimesh
 
 from clutter_shape.shape.config import SurfaceFitConfig
@@ -65,3 +66,9 @@ def test_smoothness_averages_the_sensor_noise():
         for s in (0.0, 2.0, 8.0)
     }
     assert spread[8.0] < spread[2.0] < spread[0.0] < 0.002
+
+
+def test_settings_that_leave_the_system_undefined_are_refused():
+    for bad in ({"decay": 0.0}, {"radius": 0.0}, {"count_cap": 0.0}, {"smoothness": -1.0}):
+        with pytest.raises(ValueError, match="surface fit needs"):
+            SurfaceFitConfig(**bad)

@@ -163,6 +163,10 @@ class SurfaceFitConfig:
     """mu: how strongly an offset fades towards zero away from the observations (above 0, so
     a region no point reaches has a defined offset)."""
 
+    def __post_init__(self) -> None:
+        if not (self.radius > 0 and self.count_cap > 0 and self.smoothness >= 0 and self.decay > 0):
+            raise ValueError(f"surface fit needs radius, count_cap and decay above 0 and smoothness >= 0: {self}")
+
 
 @dataclass(frozen=True)
 class EstimateConfig:

@@ -1,5 +1,6 @@
 """Shape estimation of every segmented instance: observed points to the canonical frame,
-the regressor's box-cage parameters, the deformed template placed in the world."""
+the regressor's box-cage parameters, the deformed template fitted to the observed points
+(``shape.surface_fit``) and placed in the world."""
 
 from __future__ import annotations
 
