@@ -46,7 +46,7 @@ def assert_same_json(actual: object, expected: object, where: str = "", toleranc
     machines while every pixel agrees, so a JSON file's text cannot be a machine-free digest.
     """
     if isinstance(expected, float) or isinstance(actual, float):
-        assert isinstance(actual, (int, float)) and isinstance(expected, (int, float)), where
+        assert type(actual) is type(expected), f"{where}: {actual!r} != {expected!r}"
         assert abs(actual - expected) <= tolerance * max(1.0, abs(expected)), f"{where}: {actual!r} != {expected!r}"
     elif isinstance(expected, dict):
         assert isinstance(actual, dict) and sorted(actual) == sorted(expected), where

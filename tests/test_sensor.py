@@ -173,6 +173,9 @@ def test_pose_files_are_compared_to_their_last_meaningful_digit():
     renamed["0"][0]["obj_id"] += 1
     with pytest.raises(AssertionError, match="obj_id"):
         assert_same_json(renamed, reference)
+    renamed["0"][0]["obj_id"] = float(reference["0"][0]["obj_id"])  # the same number, written as a float
+    with pytest.raises(AssertionError, match="obj_id"):
+        assert_same_json(renamed, reference)
 
 
 def test_kinect_scenes_are_deterministic_and_noisy(tmp_path):

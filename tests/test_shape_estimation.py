@@ -200,6 +200,8 @@ def test_bad_input_is_a_one_line_error(capsys, ten_object_scene, untrained_model
     gt = [*args, "--segmentation", "gt"]
     one_line_error(capsys, [*gt, "--surface-fit-radius", "0"], "--surface-fit-radius must be above 0")
     one_line_error(capsys, [*gt, "--surface-fit-smoothness", "-1"], "--surface-fit-smoothness must be 0 or more")
+    one_line_error(capsys, [*gt, "--surface-fit-smoothness", "inf"], "--surface-fit-smoothness must be 0 or more")
+    one_line_error(capsys, [*gt, "--surface-fit-radius", "nan"], "--surface-fit-radius must be above 0")
     assert not (tmp_path / "p").exists()
 
 

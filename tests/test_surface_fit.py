@@ -69,6 +69,7 @@ def test_smoothness_averages_the_sensor_noise():
 
 
 def test_settings_that_leave_the_system_undefined_are_refused():
-    for bad in ({"decay": 0.0}, {"radius": 0.0}, {"count_cap": 0.0}, {"smoothness": -1.0}):
+    bad_settings = ({"decay": 0.0}, {"radius": 0.0}, {"count_cap": 0.0}, {"smoothness": -1.0}, {"smoothness": np.inf})
+    for bad in (*bad_settings, {"decay": np.nan}):
         with pytest.raises(ValueError, match="surface fit needs"):
             SurfaceFitConfig(**bad)

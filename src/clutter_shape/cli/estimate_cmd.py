@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import math
 import sys
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -132,10 +133,12 @@ def run(args: argparse.Namespace) -> int:
         raise ClutterShapeError(f"--refine-steps must be 0 or more, got {args.refine_steps}")
     if not args.variant_weight >= 0:
         raise ClutterShapeError(f"--variant-weight must be 0 or more, got {args.variant_weight}")
-    if not args.surface_fit_radius > 0:
-        raise ClutterShapeError(f"--surface-fit-radius must be above 0, got {args.surface_fit_radius}")
-    if not args.surface_fit_smoothness >= 0:
-        raise ClutterShapeError(f"--surface-fit-smoothness must be 0 or more, got {args.surface_fit_smoothness}")
+    if not (math.isfinite(args.surface_fit_radius) and args.surface_fit_radius > 0):
+        raise ClutterShapeError(f"--surface-fit-radius must be above 0 and finite, got {args.surface_fit_radius}")
+    if not (math.isfinite(args.surface_fit_smoothness) and args.surface_fit_smoothness >= 0):
+        raise ClutterShapeError(
+            f"--surface-fit-smoothness must be 0 or more and finite, got {args.surface_fit_smoothness}"
+        )
     jobs = _jobs(args)
     defaults = EstimateConfig()
     config = replace(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field, fields
 from typing import Literal
 
@@ -164,8 +165,11 @@ class SurfaceFitConfig:
     a region no point reaches has a defined offset)."""
 
     def __post_init__(self) -> None:
-        if not (self.radius > 0 and self.count_cap > 0 and self.smoothness >= 0 and self.decay > 0):
-            raise ValueError(f"surface fit needs radius, count_cap and decay above 0 and smoothness >= 0: {self}")
+        finite = all(math.isfinite(v) for v in (self.radius, self.count_cap, self.smoothness, self.decay))
+        if not (finite and min(self.radius, self.count_cap, self.decay) > 0 and self.smoothness >= 0):
+            raise ValueError(
+                f"surface fit needs finite settings, radius, count_cap and decay above 0, smoothness >= 0: {self}"
+            )
 
 
 @dataclass(frozen=True)

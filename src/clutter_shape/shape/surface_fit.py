@@ -26,6 +26,7 @@ import trimesh
 from scipy.sparse.linalg import cg
 from scipy.spatial import cKDTree
 
+from clutter_shape.errors import ClutterShapeError
 from clutter_shape.shape.config import SurfaceFitConfig
 
 
@@ -72,5 +73,5 @@ def fit_surface(
     system = (sparse.diags(weight + config.decay) + config.smoothness * laplacian).tocsr()
     moved, info = cg(system, weight * wanted, rtol=1e-10, atol=0.0, maxiter=10 * len(vertices))
     if info != 0:
-        raise RuntimeError(f"surface fit: conjugate gradients did not converge ({info})")
+        raise ClutterShapeError(f"surface fit: conjugate gradients did not converge ({info} iterations)")
     return vertices + moved[:, None] * normals
