@@ -92,20 +92,17 @@ class ShapeEstimator:
         """The template keys tried for a category: all of them, or the main one alone."""
         return self.bank.keys_of(category) if self.config.choice.variants else [category]
 
-    def parameters(self, segments: list[Segment], poses: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, list[str]]:
-        """(k, 3) alpha, (k,) eps and the template key of each segment, in its canonical frame
-        given by ``poses``. A category with several templates has each one regressed and
-        fitted; the one that fits the observed points best is kept (``refine.template_fit``)."""
+    def parameters(
+        self, segments: list[Segment], canonical: list[np.ndarray]
+    ) -> tuple[np.ndarray, np.ndarray, list[str]]:
+        """(k, 3) alpha, (k,) eps and the template key of each segment, from its points in its
+        canonical frame (``canonical``). A category with several templates has each one regressed
+        and fitted; the one that fits the observed points best is kept (``refine.template_fit``)."""
         if self.mode == "none" or not segments:
             return np.ones((len(segments), 3)), np.zeros(len(segments)), [s.category for s in segments]
         points = self.model.config.input_points
         observed = np.stack(
-            [
-                fixed_count(
-                    transform_points(invert_transform(T), s.points), points, np.random.default_rng(self.config.seed)
-                )
-                for s, T in zip(segments, poses, strict=True)
-            ]
+            [fixed_count(c, points, np.random.default_rng(self.config.seed)) for c in canonical]
         ).astype(np.float32)
         # One row per (segment, template of its category).
         rows = [(i, key) for i, s in enumerate(segments) for key in self._candidates(s.category)]
@@ -175,17 +172,17 @@ class ShapeEstimator:
                 continue
             usable.append(segment)
             poses.append(pose)
-        scale, surface, keys = self.parameters(usable, poses)
+        canonical = [transform_points(invert_transform(T), s.points) for s, T in zip(usable, poses, strict=True)]
+        scale, surface, keys = self.parameters(usable, canonical)
         for k, (segment, pose, key) in enumerate(zip(usable, poses, keys, strict=True)):
             a = torch.from_numpy(scale[k : k + 1]).float()
             e = torch.from_numpy(surface[k : k + 1]).float()
             vertices = deform(self.bank.vertices[key], a, e)
             if self.config.surface_fit.enabled:
-                observed = transform_points(invert_transform(pose), segment.points)
                 fitted = fit_surface(
                     vertices[0].numpy(),
                     self.bank.faces[key].numpy(),
-                    observed,
+                    canonical[k],
                     self.config.surface_fit,
                     self._laplacian(key),
                 )
