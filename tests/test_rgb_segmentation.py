@@ -34,7 +34,13 @@ from clutter_shape.segmentation.rgb.merge import (
 from clutter_shape.segmentation.rgb.model_io import load_rgb_model, save_rgb_model
 from clutter_shape.segmentation.rgb.network import ImageInstanceNet
 from clutter_shape.segmentation.rgb.targets import box_cropped_mask_loss, build_targets, losses
-from clutter_shape.segmentation.rgb.train import EROSIONS, THRESHOLDS, hue_rotation, train_rgb_segmentation
+from clutter_shape.segmentation.rgb.train import (
+    EROSIONS,
+    THRESHOLDS,
+    hue_rotation,
+    recolour_instances,
+    train_rgb_segmentation,
+)
 from clutter_shape.sim.generate import generate_split
 
 SMALL = RGBSegConfig(network=ImageNetConfig(channels=(8, 8, 16, 16, 16), fpn=16, prototypes=4))
@@ -245,6 +251,24 @@ def test_hue_rotation_keeps_grey_and_brightness_and_turns_colours():
     assert np.allclose(np.full(3, 90.0) @ hue_rotation(2.0).T, 90.0)
     assert np.allclose(colours @ hue_rotation(0.0).T, colours)
     assert np.abs(turned - colours).max() > 50  # saturated colours do change
+
+
+def test_recolour_instances_gives_each_object_its_own_look_and_keeps_the_background():
+    rng = np.random.default_rng(4)
+    labels = np.full((6, 8), -1, np.int16)
+    labels[:, 2:4], labels[:, 5:8] = 3, 7
+    colour = np.tile(np.array([200.0, 40.0, 40.0], np.float32), (6, 8, 1))  # one red everywhere
+    luma = np.array([0.299, 0.587, 0.114])
+    apart = 0
+    for _ in range(20):
+        out = recolour_instances(colour, labels, rng)
+        assert np.array_equal(out[labels < 0], colour[labels < 0])
+        first, second = out[labels == 3], out[labels == 7]
+        assert np.allclose(first, first[0], atol=1e-3) and np.allclose(second, second[0], atol=1e-3)  # per object
+        for pixel in (first[0], second[0]):
+            assert 0.69 * colour[0, 0] @ luma <= pixel @ luma <= 1.31 * colour[0, 0] @ luma  # gain 0.7-1.3
+        apart += int(np.abs(first[0] - second[0]).max() > 20)
+    assert apart >= 15  # one red before, two looks of their own now (nearly always)
 
 
 def test_depth_normals_of_a_tilted_plane_and_around_holes():

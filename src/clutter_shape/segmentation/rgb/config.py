@@ -65,6 +65,15 @@ class ImageTrainConfig:
     yellow mustard bottle), so colour must not decide the category alone."""
     grayscale: float = 0.2
     """Share of training views shown in grey, for the same reason."""
+    instance_recolour: float = 0.5
+    """Share of training views in which every object gets a look of its own: a random hue
+    rotation, saturation and brightness drawn per instance (``train.recolour_instances``).
+    A view-wide rotation keeps objects' colours in step; per instance, no colour names a
+    category (unseen instances' categories are the RGB branch's largest error). On the
+    validation scenes a network trained with 0.5 scored 59.2 / 68.8 / 29.1 mAP (`kinect`,
+    exact depth, unseen instances; mean 52.4), with 1.0 54.2 / 71.4 / 25.8 (50.4) and the
+    one shipped before, without it, 55.6 / 70.1 / 27.3 (51.0); 0 keeps the old recipe and
+    its random numbers."""
     mask_weight: float = 2.0
     size_weight: float = 0.1
     seed: int = 0

@@ -47,13 +47,38 @@ def hue_rotation(angle: float) -> np.ndarray:
     return np.linalg.inv(_RGB_TO_YIQ) @ rotate @ _RGB_TO_YIQ
 
 
+def recolour_instances(
+    colour: np.ndarray, labels: np.ndarray, rng: np.random.Generator, saturation: tuple[float, float] = (0.3, 1.5)
+) -> np.ndarray:
+    """(h, w, 3) float colours with every labelled instance given its own random look: a hue
+    rotation by any angle, a saturation scale in ``saturation`` and a brightness gain in
+    0.7-1.3, each drawn per instance; unlabelled pixels (-1) keep theirs. A global hue
+    rotation keeps the colours of a view's objects in step, so "the yellow one is the
+    mustard bottle" survives it; drawn per instance, an object's colour says nothing of its
+    category, while its shading, texture and outline stay."""
+    ids, index = np.unique(labels, return_inverse=True)
+    index = index.reshape(labels.shape)
+    count = len(ids)
+    c, s = np.cos(angle := rng.uniform(-np.pi, np.pi, count)), np.sin(angle)
+    chroma = rng.uniform(*saturation, count)
+    gain = rng.uniform(0.7, 1.3, count)
+    yiq = np.zeros((count, 3, 3))  # per instance: gain * diag(1, chroma R(angle)) in YIQ
+    yiq[:, 0, 0] = 1.0
+    yiq[:, 1, 1], yiq[:, 1, 2], yiq[:, 2, 1], yiq[:, 2, 2] = chroma * c, -chroma * s, chroma * s, chroma * c
+    matrices = gain[:, None, None] * (np.linalg.inv(_RGB_TO_YIQ) @ yiq @ _RGB_TO_YIQ)
+    matrices[ids < 0] = np.eye(3)
+    return np.einsum("hwc,hwdc->hwd", colour, matrices[index].astype(np.float32))
+
+
 def augment(view: ViewImage, rng: np.random.Generator, train: ImageTrainConfig) -> ViewImage:
-    """Horizontal flip, colour jitter, and for shares of the views a random hue rotation or
-    grey (labels follow the flip)."""
+    """Horizontal flip, colour jitter, and for shares of the views a random look per instance,
+    a random hue rotation or grey (labels follow the flip)."""
     rgb, depth, labels = view.rgb, view.depth, view.labels
     if rng.random() < 0.5:
         rgb, depth, labels = rgb[:, ::-1], depth[:, ::-1], labels[:, ::-1]
     colour = rgb.astype(np.float32)
+    if train.instance_recolour > 0 and rng.random() < train.instance_recolour:
+        colour = recolour_instances(colour, labels, rng)
     if rng.random() < train.hue_rotation:
         colour = colour @ hue_rotation(rng.uniform(-np.pi, np.pi)).T.astype(np.float32)
     if rng.random() < train.grayscale:
