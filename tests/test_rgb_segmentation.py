@@ -259,16 +259,33 @@ def test_recolour_instances_gives_each_object_its_own_look_and_keeps_the_backgro
     labels[:, 2:4], labels[:, 5:8] = 3, 7
     colour = np.tile(np.array([200.0, 40.0, 40.0], np.float32), (6, 8, 1))  # one red everywhere
     luma = np.array([0.299, 0.587, 0.114])
-    apart = 0
-    for _ in range(20):
+    chroma_of = np.array([[0.596, -0.274, -0.322], [0.211, -0.523, 0.312]])  # YIQ's I and Q rows
+    apart, gains, chromas = 0, [], []
+    for _ in range(40):
         out = recolour_instances(colour, labels, rng)
         assert np.array_equal(out[labels < 0], colour[labels < 0])
         first, second = out[labels == 3], out[labels == 7]
         assert np.allclose(first, first[0], atol=1e-3) and np.allclose(second, second[0], atol=1e-3)  # per object
         for pixel in (first[0], second[0]):
-            assert 0.69 * colour[0, 0] @ luma <= pixel @ luma <= 1.31 * colour[0, 0] @ luma  # gain 0.7-1.3
+            gains.append(pixel @ luma / (colour[0, 0] @ luma))
+            chromas.append(np.linalg.norm(chroma_of @ pixel) / np.linalg.norm(chroma_of @ colour[0, 0]) / gains[-1])
         apart += int(np.abs(first[0] - second[0]).max() > 20)
-    assert apart >= 15  # one red before, two looks of their own now (nearly always)
+    assert apart >= 30  # one red before, two looks of their own now (nearly always)
+    assert 0.69 < min(gains) < 0.8 and 1.2 < max(gains) < 1.31  # brightness gain drawn in 0.7-1.3
+    assert 0.29 < min(chromas) < 0.5 and 1.3 < max(chromas) < 1.51  # saturation drawn in 0.3-1.5
+
+
+def test_instance_recolour_option_is_checked(capsys, tiny_dataset, tmp_path):
+    out = tmp_path / "m.pt"
+    args = ["train", "segmentation", str(tiny_dataset), "--out", str(out)]
+    for extra, message in (
+        (["--method", "rgb", "--instance-recolour", "1.5"], "share from 0 to 1"),
+        (["--method", "rgb", "--instance-recolour", "nan"], "share from 0 to 1"),
+        (["--instance-recolour", "0.5"], "--method rgb only"),
+    ):
+        code = main([*args, *extra])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and len(err) == 1 and message in err[0] and not out.exists()
 
 
 def test_depth_normals_of_a_tilted_plane_and_around_holes():

@@ -70,6 +70,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "first --scenes scenes; another dataset, e.g. more instances: docs/training.md); the backbone trains on "
         "the training dataset alone (repeatable)",
     )
+    parser.add_argument(
+        "--instance-recolour",
+        type=float,
+        metavar="SHARE",
+        help="segmentation, rgb: share of training views in which every object gets a random look of its own "
+        f"(hue, saturation, brightness), 0-1 (default {ImageTrainConfig().instance_recolour})",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.set_defaults(run=run)
 
@@ -106,6 +113,11 @@ def run(args: argparse.Namespace) -> int:
                 raise ClutterShapeError(f"{option}: dataset folder not found: {other}")
     if args.train_also and (args.task, args.method) != ("segmentation", "rgb"):
         raise ClutterShapeError("--train-also applies to segmentation with --method rgb only")
+    if args.instance_recolour is not None:
+        if (args.task, args.method) != ("segmentation", "rgb"):
+            raise ClutterShapeError("--instance-recolour applies to segmentation with --method rgb only")
+        if not 0.0 <= args.instance_recolour <= 1.0:  # also refuses nan
+            raise ClutterShapeError(f"--instance-recolour must be a share from 0 to 1, got {args.instance_recolour}")
     if args.refine_also and (args.task, args.method) != ("segmentation", "point"):
         raise ClutterShapeError("--refine-also applies to segmentation with --method point only")
     if args.task == "shape":
@@ -148,6 +160,8 @@ def _train_rgb(args: argparse.Namespace) -> int:
     from clutter_shape.segmentation.rgb.train import train_rgb_segmentation
 
     config = _with_options(ImageTrainConfig(), args)
+    if args.instance_recolour is not None:
+        config = replace(config, instance_recolour=args.instance_recolour)
     options = _trainer_options(args)
     training = train_rgb_segmentation(args.dataset, args.out, config, train_also=args.train_also, **options)
     final = training["final_val"]

@@ -50,8 +50,8 @@ class ImageTrainConfig:
     epochs: int = 14
     """The 2D mask AP of validation views still rose at 8 epochs. The shipped model trained 14
     on two renderings of the training scenes (`--train-also`): 1.9-2.4 min an epoch on 2 CPU
-    cores, 41.1 min for the whole command (README); an earlier model trained 20 on one
-    rendering."""
+    cores, 41.1 min for the whole command (README; 1.5-1.7 min an epoch on a faster machine);
+    an earlier model trained 20 on one rendering."""
     batch_size: int = 8
     learning_rate: float = 3e-3
     weight_decay: float = 1e-4
@@ -65,15 +65,12 @@ class ImageTrainConfig:
     yellow mustard bottle), so colour must not decide the category alone."""
     grayscale: float = 0.2
     """Share of training views shown in grey, for the same reason."""
-    instance_recolour: float = 0.5
+    instance_recolour: float = 0.0
     """Share of training views in which every object gets a look of its own: a random hue
     rotation, saturation and brightness drawn per instance (``train.recolour_instances``).
     A view-wide rotation keeps objects' colours in step; per instance, no colour names a
-    category (unseen instances' categories are the RGB branch's largest error). On the
-    validation scenes a network trained with 0.5 scored 59.2 / 68.8 / 29.1 mAP (`kinect`,
-    exact depth, unseen instances; mean 52.4), with 1.0 54.2 / 71.4 / 25.8 (50.4) and the
-    one shipped before, without it, 55.6 / 70.1 / 27.3 (51.0); 0 keeps the old recipe and
-    its random numbers."""
+    category. On the validation scenes 0.5 and 1.0 lost to 0 retrained on the same data
+    (docs/rgb-segmentation.md), so it is off; 0 draws no random number for it."""
     mask_weight: float = 2.0
     size_weight: float = 0.1
     seed: int = 0

@@ -67,12 +67,13 @@ def recolour_instances(
     yiq[:, 1, 1], yiq[:, 1, 2], yiq[:, 2, 1], yiq[:, 2, 2] = chroma * c, -chroma * s, chroma * s, chroma * c
     matrices = gain[:, None, None] * (np.linalg.inv(_RGB_TO_YIQ) @ yiq @ _RGB_TO_YIQ)
     matrices[ids < 0] = np.eye(3)
-    return np.einsum("hwc,hwdc->hwd", colour, matrices[index].astype(np.float32))
+    return np.einsum("hwc,hwdc->hwd", colour, matrices.astype(np.float32)[index])
 
 
 def augment(view: ViewImage, rng: np.random.Generator, train: ImageTrainConfig) -> ViewImage:
     """Horizontal flip, colour jitter, and for shares of the views a random look per instance,
-    a random hue rotation or grey (labels follow the flip)."""
+    a random hue rotation or grey (labels follow the flip; the three shares are drawn apart,
+    so a recoloured view may be turned or greyed too)."""
     rgb, depth, labels = view.rgb, view.depth, view.labels
     if rng.random() < 0.5:
         rgb, depth, labels = rgb[:, ::-1], depth[:, ::-1], labels[:, ::-1]
@@ -175,6 +176,8 @@ def train_rgb_segmentation(
     run = Run.open(dataset, out, train, progress, tune_also)
     # Only what shapes the weights: merging and decoding settings may change without retraining.
     run.settings["network"] = asdict(config.network)
+    if not train.instance_recolour:  # absent at 0, so checkpoints written before the option still resume
+        run.settings["train"].pop("instance_recolour")
     renderings = [same_scenes(Path(other), run.train_dirs) for other in train_also]
     extra = [Path(other).name for other in train_also]
     if extra:  # absent otherwise, so checkpoints written before the option still resume
