@@ -16,14 +16,12 @@ import argparse
 from collections import Counter
 from pathlib import Path
 
-import numpy as np
-
-from clutter_shape.evaluation.segmentation_ap import iou_matrix
+from clutter_shape.evaluation.segmentation_ap import SegmentationAPConfig, prepare_scene
 from clutter_shape.evaluation.segmentation_eval import find_prediction_dirs, scene_instances
 from clutter_shape.geometry.pointcloud import FusionConfig
 from clutter_shape.objects.categories import CATEGORY_NAMES
 
-MIN_POINTS, FOUND_IOU = 50, 0.5
+MIN_POINTS, FOUND_IOU = SegmentationAPConfig().min_gt_points, 0.5
 
 
 def main() -> None:
@@ -34,19 +32,15 @@ def main() -> None:
     named: Counter[tuple[str, str]] = Counter()
     total: Counter[str] = Counter()
     for scene_dir, pred_dir in find_prediction_dirs(args.split, args.pred):
-        scene = scene_instances(scene_dir, pred_dir, FusionConfig())
-        ids = sorted(scene.gt_category)
-        gt = np.full(len(scene.gt_instance), -1, dtype=np.int64)
-        for k, inst in enumerate(ids):
-            gt[scene.gt_instance == inst] = k
-        iou, size = iou_matrix(scene.pred_instance, gt, len(scene.pred_category), len(ids))
-        for k, inst in enumerate(ids):
-            if size[k] < MIN_POINTS:
+        prepared = prepare_scene(scene_instances(scene_dir, pred_dir, FusionConfig()))
+        for k, category in enumerate(prepared.gt_cat):
+            if prepared.gt_size[k] < MIN_POINTS:
                 continue
-            truth = CATEGORY_NAMES[scene.gt_category[inst]]
+            truth = CATEGORY_NAMES[category]
             total[truth] += 1
-            if len(scene.pred_category) and iou[:, k].max() >= FOUND_IOU:
-                named[(truth, CATEGORY_NAMES[scene.pred_category[int(iou[:, k].argmax())]])] += 1
+            if len(prepared.iou) and prepared.iou[:, k].max() >= FOUND_IOU:
+                given = prepared.scene.pred_category[int(prepared.iou[:, k].argmax())]
+                named[(truth, CATEGORY_NAMES[given])] += 1
     print(f"{'category':10s} {'objects':>7s} {'found':>5s} {'named right':>11s}  named wrong (count)")
     for category in CATEGORY_NAMES:
         if not total[category]:

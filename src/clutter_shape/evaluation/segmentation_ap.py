@@ -85,7 +85,7 @@ def average_precision(tp: np.ndarray, num_positives: int) -> float:
 
 
 @dataclass
-class _Prepared:
+class PreparedScene:
     iou: np.ndarray
     gt_ids: np.ndarray
     gt_cat: np.ndarray
@@ -93,17 +93,19 @@ class _Prepared:
     scene: SceneInstances
 
 
-def _prepare(scene: SceneInstances) -> _Prepared:
+def prepare_scene(scene: SceneInstances) -> PreparedScene:
+    """The point IoU of every prediction with every ground-truth instance, whose ids are
+    ``gt_ids`` (ascending) with categories ``gt_cat`` and sizes ``gt_size``."""
     gt_ids = np.array(sorted(scene.gt_category), dtype=np.int64)
     remap = np.full(int(max(gt_ids.max(initial=-1), scene.gt_instance.max(initial=-1))) + 2, -1, dtype=np.int64)
     remap[gt_ids] = np.arange(len(gt_ids))
     gt = np.where(scene.gt_instance >= 0, remap[np.maximum(scene.gt_instance, 0)], -1)
     iou, gt_size = iou_matrix(scene.pred_instance, gt, len(scene.pred_category), len(gt_ids))
     gt_cat = np.array([scene.gt_category[int(g)] for g in gt_ids], dtype=np.int64)
-    return _Prepared(iou=iou, gt_ids=gt_ids, gt_cat=gt_cat, gt_size=gt_size, scene=scene)
+    return PreparedScene(iou=iou, gt_ids=gt_ids, gt_cat=gt_cat, gt_size=gt_size, scene=scene)
 
 
-def category_ap(prepared: list[_Prepared], category: int, threshold: float, min_gt_points: int) -> float | None:
+def category_ap(prepared: list[PreparedScene], category: int, threshold: float, min_gt_points: int) -> float | None:
     """AP of one category at one IoU threshold over scenes; None without ground truth."""
     num_positives = 0
     ranked = []  # (-score, scene index, prediction index)
@@ -165,7 +167,7 @@ def segmentation_ap(
 ) -> SegmentationAP:
     """Segmentation AP over scenes (spec section 4)."""
     config = config or SegmentationAPConfig()
-    prepared = [_prepare(s) for s in scenes]
+    prepared = [prepare_scene(s) for s in scenes]
     thresholds = sorted({*config.thresholds, 0.25, 0.5})
     result = SegmentationAP()
     for category, name in enumerate(category_names):
@@ -195,7 +197,7 @@ def true_positives(scene: SceneInstances, threshold: float = 0.5, min_gt_points:
     """(prediction index, ground-truth instance id) of a scene's true positives at point IoU
     >= ``threshold``: the matching of :func:`category_ap` (per category, by score, one-to-one),
     in one scene. Predictions matched to ignored instances are not true positives."""
-    p = _prepare(scene)
+    p = prepare_scene(scene)
     matched = np.zeros(len(p.gt_ids), dtype=bool)
     pairs = []
     for m in sorted(range(len(scene.pred_category)), key=lambda i: (-float(scene.pred_score[i]), i)):

@@ -37,6 +37,7 @@ EROSIONS = (1, 2, 3, 4)
 
 
 _RGB_TO_YIQ = np.array([[0.299, 0.587, 0.114], [0.596, -0.274, -0.322], [0.211, -0.523, 0.312]])
+_YIQ_TO_RGB = np.linalg.inv(_RGB_TO_YIQ)
 
 
 def hue_rotation(angle: float) -> np.ndarray:
@@ -44,7 +45,7 @@ def hue_rotation(angle: float) -> np.ndarray:
     brightness (rotation of the chroma plane of YIQ)."""
     c, s = np.cos(angle), np.sin(angle)
     rotate = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-    return np.linalg.inv(_RGB_TO_YIQ) @ rotate @ _RGB_TO_YIQ
+    return _YIQ_TO_RGB @ rotate @ _RGB_TO_YIQ
 
 
 def recolour_instances(
@@ -65,7 +66,7 @@ def recolour_instances(
     yiq = np.zeros((count, 3, 3))  # per instance: gain * diag(1, chroma R(angle)) in YIQ
     yiq[:, 0, 0] = 1.0
     yiq[:, 1, 1], yiq[:, 1, 2], yiq[:, 2, 1], yiq[:, 2, 2] = chroma * c, -chroma * s, chroma * s, chroma * c
-    matrices = gain[:, None, None] * (np.linalg.inv(_RGB_TO_YIQ) @ yiq @ _RGB_TO_YIQ)
+    matrices = gain[:, None, None] * (_YIQ_TO_RGB @ yiq @ _RGB_TO_YIQ)
     matrices[ids < 0] = np.eye(3)
     return np.einsum("hwc,hwdc->hwd", colour, matrices.astype(np.float32)[index])
 
