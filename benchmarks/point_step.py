@@ -1,5 +1,6 @@
 """Time of a point-network training step with the kNN block as it is (projection before the
-gather, ``max``) and in its textbook form (gather, concatenate, one linear map, ``amax``).
+gather, ``max``) and in its textbook form (gather, concatenate, one linear map, ``amax``),
+eagerly and through torch.compile.
 
     python benchmarks/point_step.py data/train --scenes 6 --steps 6
 
@@ -9,8 +10,10 @@ cheaper form saves: seconds per training step (``TrainConfig.scenes_per_step`` s
 AdamW, deterministic algorithms on, as ``train`` runs them) and the ratio. A third row
 times the shipped form with torch's deterministic default of filling every new tensor with
 NaN, which ``training.engine.deterministic`` turns off (the same parameters either way,
-``tests/test_training_engine.py``). The first step
-of each form warms up and is not counted. Inference is not timed: without gradients the
+``tests/test_training_engine.py``). A fourth row runs the shipped form's steps through
+``torch.compile`` as ``train`` does (``training.compiled``; the same network to rounding,
+``tests/test_training_engine.py``). The first step of each form warms up and is not counted
+(for the compiled form it is the compile, about a minute). Inference is not timed: without gradients the
 block takes the textbook form itself.
 """
 
@@ -26,6 +29,7 @@ from clutter_shape.segmentation import pointnet
 from clutter_shape.segmentation.config import PointSegConfig, TrainConfig
 from clutter_shape.segmentation.samples import load_samples
 from clutter_shape.segmentation.train import _batch, _Prepared, point_losses
+from clutter_shape.training.compiled import for_training
 from clutter_shape.training.engine import deterministic
 
 
@@ -38,10 +42,15 @@ def textbook_forward(self, features, points, neighbours, scale):
     return torch.relu(self.out_norm(self.out(edges.amax(dim=1))) + self.skip(features))
 
 
-def time_form(items: list[_Prepared], config: PointSegConfig, train: TrainConfig, steps: int) -> float:
-    """Seconds per training step with the block's current forward."""
+def time_form(
+    items: list[_Prepared], config: PointSegConfig, train: TrainConfig, steps: int, compile: bool = False
+) -> float:
+    """Seconds per training step with the block's current forward, compiled or eager."""
     torch.manual_seed(0)
     network = pointnet.PointSegNet(config.network, len(CATEGORY_NAMES)).train()
+    stepping, compiled = for_training(network, compile, "cpu", print)
+    if compile and not compiled:
+        raise SystemExit("torch.compile does not work here: nothing to compare")
     optimizer = torch.optim.AdamW(network.parameters(), train.learning_rate)
     rng, per_step = np.random.default_rng(0), train.scenes_per_step
 
@@ -51,7 +60,7 @@ def time_form(items: list[_Prepared], config: PointSegConfig, train: TrainConfig
 
     def loss(batch) -> torch.Tensor:
         features, hierarchy, semantic, offsets = batch
-        outputs = network(torch.from_numpy(features), pointnet.hierarchy_tensors(hierarchy, "cpu"))
+        outputs = stepping(torch.from_numpy(features), pointnet.hierarchy_tensors(hierarchy, "cpu"))
         terms = point_losses(outputs, torch.from_numpy(semantic), torch.from_numpy(offsets), train.offset_weight)
         return terms["total"]
 
@@ -67,20 +76,22 @@ def main() -> None:
     current = pointnet.LocalAggregation.forward
     seconds = {}
     forms = (
-        ("textbook (concatenate, amax)", textbook_forward, False),
-        ("shipped, NaN fill of new tensors", current, True),
-        ("shipped (project, max), as train", current, False),
+        ("textbook (concatenate, amax)", textbook_forward, False, False),
+        ("shipped, NaN fill of new tensors", current, True, False),
+        ("shipped (project, max), eager", current, False, False),
+        ("shipped, compiled, as train", current, False, True),
     )
-    for name, forward, fill in forms:
+    for name, forward, fill, compile in forms:
         pointnet.LocalAggregation.forward = forward
-        with deterministic():  # as train runs it; the middle row puts back torch's default fill
+        with deterministic():  # as train runs it; the second row puts back torch's default fill
             torch.utils.deterministic.fill_uninitialized_memory = fill
-            seconds[name] = time_form(items, config, train, args.steps)
+            seconds[name] = time_form(items, config, train, args.steps, compile)
         print(f"{name:34s} {seconds[name]:.3f} s per training step")
     pointnet.LocalAggregation.forward = current
-    textbook, filled, shipped = seconds.values()
-    print(f"shipped / textbook: {shipped / textbook:.2f}x the time")
-    print(f"without / with the NaN fill: {shipped / filled:.2f}x the time")
+    textbook, filled, eager, compiled = seconds.values()
+    print(f"eager shipped / textbook: {eager / textbook:.2f}x the time")
+    print(f"without / with the NaN fill: {eager / filled:.2f}x the time")
+    print(f"compiled / eager: {compiled / eager:.2f}x the time")
 
 
 if __name__ == "__main__":

@@ -151,3 +151,10 @@ def test_train_rejects_a_missing_or_misplaced_tuning_set(capsys, tiny_dataset, t
     shape = ["train", "shape", tiny_dataset, "--out", tmp_path / "s.pt", "--tune-also", tiny_dataset]
     assert_one_line_error(*run_cli(capsys, *shape)[::2], "segmentation only")
     assert not (tmp_path / "m.pt").exists() and not (tmp_path / "s.pt").exists()
+
+
+def test_no_compile_is_for_the_point_training_only(capsys, tiny_dataset, tmp_path):
+    for task in (["segmentation", "--method", "rgb"], ["shape"]):
+        args = ["train", *task, tiny_dataset, "--out", tmp_path / "m.pt", "--no-compile", "--quiet"]
+        assert_one_line_error(*run_cli(capsys, *args)[::2], "--no-compile applies to segmentation with --method point")
+    assert not (tmp_path / "m.pt").exists()

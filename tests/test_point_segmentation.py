@@ -133,7 +133,9 @@ def test_evaluate_needs_every_prediction(capsys, ten_object_dataset, tmp_path):
 
 
 def test_training_runs_validates_and_resumes(tiny_dataset, tmp_path):
-    config = TrainConfig(epochs=2, scenes_per_step=1, max_train_scenes=2, val_scenes=1)
+    # Eager steps: compiling costs this tiny network more than it saves (the compiled
+    # steps are tested in tests/test_training_engine.py).
+    config = TrainConfig(epochs=2, scenes_per_step=1, max_train_scenes=2, val_scenes=1, compile=False)
     grid = GroupingTuningConfig(link_radii=(0.005, 0.007), shift_tolerances=(0.01, 0.02), min_points=(30,))
     first = train_point_segmentation(tiny_dataset, tmp_path / "a.pt", config, SMALL, progress=False, tuning=grid)
     assert [h["epoch"] for h in first["history"]] == [1, 2]
@@ -449,6 +451,22 @@ def test_local_geometry_finds_planes_spheres_and_lines():
     assert local_geometry(line, 16)[..., 4].mean() > 0.9 > plane[..., 4].mean()
     # Taken in chunks, the answer is the same.
     assert torch.allclose(local_geometry(sphere, 16, chunk=2), round_, atol=1e-6)
+
+
+def test_the_refiners_inputs_computed_ahead_give_the_same_answer():
+    """Training computes the local geometry in the thread that draws the next batch
+    (``ProposalNet.inputs``); ``forward`` then takes the complete inputs as they are."""
+    from clutter_shape.segmentation.refine import ProposalNet
+
+    torch.manual_seed(0)
+    network = ProposalNet(11, 32, local_geometry=16).eval()
+    features = torch.randn(4, 64, 4, generator=torch.Generator().manual_seed(1))
+    ahead = network.inputs(features)
+    assert ahead.shape == (4, 64, 9) and torch.equal(network.inputs(ahead), ahead)
+    for raw, computed in zip(network(features), network(ahead), strict=True):
+        assert torch.equal(raw, computed)
+    plain = ProposalNet(11, 32).eval()
+    assert plain.inputs(features) is features
 
 
 def test_a_refiner_with_local_geometry_scores_proposals():

@@ -14,6 +14,7 @@ from clutter_shape.errors import ClutterShapeError
 from clutter_shape.evaluation.chamfer import chamfer_distance as evaluation_chamfer
 from clutter_shape.geometry.chamfer import chamfer_distance, chamfer_torch
 from clutter_shape.training import CHECKPOINT_FORMAT, Batch, Epochs, Once, Run, checkpoint_path, fit
+from clutter_shape.training.compiled import for_training
 from clutter_shape.training.prefetch import prefetched
 
 
@@ -238,3 +239,101 @@ def test_deterministic_mode_skips_the_nan_fill_and_trains_the_same_point_network
     assert torch.equal(trained(True), trained(False))
     after = (torch.are_deterministic_algorithms_enabled(), torch.utils.deterministic.fill_uninitialized_memory)
     assert after == before
+
+
+class SmallPointHooks:
+    """The point network (narrow) on one random cloud: cross-entropy of its categories."""
+
+    def __init__(self):
+        from clutter_shape.segmentation.config import PointNetConfig
+        from clutter_shape.segmentation.hierarchy import build_hierarchy
+        from clutter_shape.segmentation.pointnet import hierarchy_tensors
+
+        rng = np.random.default_rng(3)
+        points = rng.uniform(-0.1, 0.1, (600, 3)).astype(np.float32)
+        self.config = PointNetConfig(channels=(8, 16, 16, 16))
+        self.levels = hierarchy_tensors(build_hierarchy(points, self.config.voxel_sizes, self.config.neighbours), "cpu")
+        colours = rng.uniform(-0.5, 0.5, (600, 3))
+        self.features = torch.from_numpy(np.concatenate([points / 0.3, colours], 1).astype(np.float32))
+        self.target = torch.from_numpy(rng.integers(0, 4, 600))
+
+    def examples(self) -> int:
+        return 4
+
+    def build(self) -> torch.nn.Module:
+        from clutter_shape.segmentation.pointnet import PointSegNet
+
+        return PointSegNet(self.config, 4)
+
+    def loss(self, network: torch.nn.Module, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
+        loss = torch.nn.functional.cross_entropy(network(self.features, self.levels)["semantic"], self.target)
+        return loss, {"ce": float(loss.detach())}
+
+    def validate(self, network: torch.nn.Module) -> dict[str, float]:
+        return self.loss(network, None)[1]
+
+    def summary(self, record: dict) -> str:
+        return f"ce {record['ce']:.3f}"
+
+
+def test_compiled_training_steps_give_the_eager_network_to_rounding(tmp_path):
+    """``Epochs(compile=True)`` trains through torch.compile: the same parameters as eager
+    steps to rounding, the same bit for bit when run again; the record, the checkpoint and a
+    resumed finished run say it was compiled."""
+
+    def trained(name: str, compile: bool):
+        train = TinyTrain(epochs=2, learning_rate=1e-2)
+        out = tmp_path / name
+        run = Run(out.parent, out, train, [out.parent], [], progress=False, settings={"train": vars(train).copy()})
+        stage = Epochs("net", SmallPointHooks(), train.epochs, 2, train.learning_rate, 1e-4, compile=compile)
+        return run, stage, fit(run, [stage])
+
+    flat = lambda result: torch.cat([p.detach().flatten() for p in result.trained["net"].network.parameters()])  # noqa: E731
+    _, _, eager = trained("eager.pt", False)
+    run, stage, compiled = trained("compiled.pt", True)
+    _, _, again = trained("again.pt", True)
+    assert not eager.trained["net"].compiled and compiled.trained["net"].compiled
+    assert not torch.equal(flat(eager), flat(compiled))  # other rounding ...
+    # ... of the same network: the same losses, and the same gradients to rounding (the
+    # parameters after a few AdamW steps are no test: Adam moves a parameter whose gradient
+    # is nearly zero by a whole step either way, by the sign of that rounding).
+    losses = lambda result: [h["ce"] for h in result.trained["net"].history]  # noqa: E731
+    assert losses(compiled) == pytest.approx(losses(eager), rel=1e-5)
+    hooks = SmallPointHooks()
+    torch.manual_seed(0)
+    network = hooks.build().train()
+    stepping, was_compiled = for_training(network, True, "cpu", print)
+    gradients = []
+    for module in (network, stepping):
+        network.zero_grad()
+        hooks.loss(module, None)[0].backward()
+        # (compiled, the heads the loss leaves out get zero gradients instead of none)
+        grads = [torch.zeros_like(p) if p.grad is None else p.grad for p in network.parameters()]
+        gradients.append(torch.cat([g.flatten() for g in grads]))
+    assert was_compiled and not torch.equal(*gradients)
+    assert torch.allclose(*gradients, rtol=1e-3, atol=1e-4 * float(gradients[0].abs().max()))
+    assert torch.equal(flat(compiled), flat(again))
+    assert compiled.record("net")["compiled"] and not eager.record("net")["compiled"]
+    saved = torch.load(checkpoint_path(tmp_path / "compiled.pt"), weights_only=True)
+    assert saved["stages"]["net"]["compiled"] is True
+    resumed = fit(run, [stage])  # nothing left to train
+    assert resumed.trained["net"].compiled and torch.equal(flat(resumed), flat(compiled))
+
+
+def test_without_a_working_compiler_the_steps_run_eagerly():
+    """Where Inductor finds no C++ compiler, the probe says why and ``for_training`` keeps
+    the eager network, with one line saying so."""
+    import torch._inductor.config as inductor
+
+    from clutter_shape.training.compiled import compile_problem
+
+    said: list[str] = []
+    network = torch.nn.Linear(3, 2)
+    compile_problem.cache_clear()
+    with inductor.patch({"cpp.cxx": ("/nonexistent/c++",)}):  # torch's own config patch
+        stepping, compiled = for_training(network, True, "cpu", said.append)
+    compile_problem.cache_clear()  # the next probe sees the real compiler again
+    torch._dynamo.reset()
+    assert stepping is network and not compiled
+    assert len(said) == 1 and "compiler" in said[0] and "training eagerly" in said[0]
+    assert for_training(network, False, "cpu", said.append) == (network, False) and len(said) == 1

@@ -77,6 +77,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="segmentation, rgb: share of training views in which every object gets a random look of its own "
         f"(hue, saturation, brightness), 0-1 (default {ImageTrainConfig().instance_recolour})",
     )
+    parser.add_argument(
+        "--no-compile",
+        dest="compile",
+        action="store_false",
+        help="segmentation, point: train the backbone eagerly instead of through torch.compile (slower; the "
+        "same network to rounding)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.set_defaults(run=run)
 
@@ -118,8 +125,9 @@ def run(args: argparse.Namespace) -> int:
             raise ClutterShapeError("--instance-recolour applies to segmentation with --method rgb only")
         if not 0.0 <= args.instance_recolour <= 1.0:  # also refuses nan
             raise ClutterShapeError(f"--instance-recolour must be a share from 0 to 1, got {args.instance_recolour}")
-    if args.refine_also and (args.task, args.method) != ("segmentation", "point"):
-        raise ClutterShapeError("--refine-also applies to segmentation with --method point only")
+    for option, given in (("--refine-also", bool(args.refine_also)), ("--no-compile", not args.compile)):
+        if given and (args.task, args.method) != ("segmentation", "point"):
+            raise ClutterShapeError(f"{option} applies to segmentation with --method point only")
     if args.task == "shape":
         if args.tune_also:
             raise ClutterShapeError("--tune-also applies to segmentation only (shape has nothing to tune)")
@@ -128,14 +136,14 @@ def run(args: argparse.Namespace) -> int:
         return _train_rgb(args)
     from clutter_shape.segmentation.train import grouping_name, train_point_segmentation
 
-    config = _with_options(TrainConfig(), args)
+    config = replace(_with_options(TrainConfig(), args), compile=args.compile)
     options = _trainer_options(args)
     training = train_point_segmentation(args.dataset, args.out, config, refine_also=args.refine_also, **options)
     final, grouping = training["final_val"], training["grouping"]
     print(
         f"{args.out}: {training['train_scenes']} scenes, {len(training['history'])} epochs in "
-        f"{training['seconds'] / 60:.1f} min; val mAP {100 * final['mAP']:.1f}, AP50 {100 * final['AP50']:.1f} "
-        f"with grouping {grouping_name(grouping)}"
+        f"{training['seconds'] / 60:.1f} min ({'compiled' if training['compiled'] else 'eager'} backbone steps); "
+        f"val mAP {100 * final['mAP']:.1f}, AP50 {100 * final['AP50']:.1f} with grouping {grouping_name(grouping)}"
     )
     return 0
 

@@ -52,10 +52,18 @@ class ProposalNet(nn.Module):
         self.category = nn.Linear(width, num_categories)
         self.iou = nn.Linear(width, 1)
 
+    def inputs(self, features: torch.Tensor) -> torch.Tensor:
+        """(b, p, 4) proposal features -> the network's per-point inputs: with
+        ``local_geometry``, each point's local shape appended (no gradients flow through it).
+        ``forward`` takes either; training computes them ahead, in the thread that draws the
+        next batch (about 40% of a refiner step's time, the neighbour search and the 3x3
+        eigenproblems), so they overlap with the current batch's step."""
+        if not self.local_geometry or features.shape[2] == 4 + LOCAL_GEOMETRY_CHANNELS:
+            return features
+        return torch.cat([features, local_geometry(features[:, :, :3], self.local_geometry)], dim=2)
+
     def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        if self.local_geometry:
-            features = torch.cat([features, local_geometry(features[:, :, :3], self.local_geometry)], dim=2)
-        x = self.points(features.transpose(1, 2))
+        x = self.points(self.inputs(features).transpose(1, 2))
         pooled = torch.cat([x.max(dim=2).values, x.mean(dim=2)], dim=1)  # max: a cheaper backward than amax
         h = self.head(pooled)
         return self.category(h), torch.sigmoid(self.iou(h)).squeeze(1)
@@ -179,15 +187,16 @@ def train_refiner(
         order = rng.permutation(len(examples))
         correct = total = 0
 
-        def draw(start: int, rng: np.random.Generator = rng, order: np.ndarray = order) -> tuple[np.ndarray, ...]:
+        def draw(start: int, rng: np.random.Generator = rng, order: np.ndarray = order) -> tuple:
             drawn = [examples.draw(int(i), rng, config.points) for i in order[start : start + config.batch]]
-            return tuple(np.stack(column) for column in zip(*drawn, strict=True))
+            features, target, iou = (np.stack(column) for column in zip(*drawn, strict=True))
+            return network.inputs(torch.from_numpy(features).to(device)), target, iou
 
-        # The next batch is drawn while this one trains (one thread, in order: the same draws).
+        # The next batch is drawn, with its inputs, while this one trains (one thread, in
+        # order: the same draws).
         for features, target, iou in prefetched(draw, range(0, len(order), config.batch)):
             if len(target) < 2:
                 continue
-            features = torch.from_numpy(features).to(device)
             target = torch.from_numpy(target).to(device)
             iou = torch.from_numpy(iou.astype(np.float32)).to(device)
             logits, predicted_iou = network(features)

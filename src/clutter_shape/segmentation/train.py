@@ -306,6 +306,7 @@ def train_point_segmentation(
     train, config, tuning = train or TrainConfig(), config or PointSegConfig(), tuning or GroupingTuningConfig()
     run = Run.open(dataset, out, train, progress, tune_also)
     run.settings["config"] = config.to_json()
+    run.settings["train"].pop("compile")  # rounding, not what is computed: either way resumes
     run.same_run = _same_run
     if any(Path(other).resolve() == Path(dataset).resolve() for other in refine_also):
         raise ClutterShapeError(f"--refine-also: {dataset} is the training dataset; name another (more objects)")
@@ -335,6 +336,7 @@ def train_point_segmentation(
                 train.learning_rate,
                 train.weight_decay,
                 validate_every=train.validate_every,
+                compile=train.compile,
             ),
             Once("grouping tuning", hooks.tune),
         ],

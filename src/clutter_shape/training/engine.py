@@ -35,6 +35,7 @@ from tqdm import tqdm
 from clutter_shape.dataset.reader import train_val_scenes, val_scenes
 from clutter_shape.torch_io import check_device
 from clutter_shape.training.checkpoint import checkpoint_path, read_checkpoint, refuse_resume, write_checkpoint
+from clutter_shape.training.compiled import for_training
 
 
 @contextlib.contextmanager
@@ -159,6 +160,9 @@ class Epochs:
     validate_every: int = 1
     """Validate after every this many epochs, and always after the last (0: the last alone).
     An epoch without validation has only its losses in the history."""
+    compile: bool = False
+    """Run the training steps through ``torch.compile`` (``training.compiled``; eager where
+    the compiler does not work here)."""
 
 
 @dataclass
@@ -183,6 +187,9 @@ class Trained:
     metrics: dict[str, float]
     resumed_after_epoch: int
     """Epochs done by earlier runs (0: all trained in this one)."""
+    compiled: bool = False
+    """Whether training steps of this stage went through ``torch.compile`` (in this run or
+    in one it resumes)."""
 
 
 @dataclass
@@ -212,6 +219,7 @@ class Fit:
             **extra,
             "seconds": self.seconds,
             "resumed_after_epoch": trained.resumed_after_epoch,
+            "compiled": trained.compiled,
         }
 
 
@@ -260,7 +268,7 @@ def _epochs(run: Run, stage: Epochs, done: dict, result: Fit) -> Trained:
     optimizer, scheduler = one_cycle(network, stage.learning_rate, stage.weight_decay, stage.epochs * steps)
     history: list[dict] = []
     metrics: dict[str, float] = {}
-    first = 0
+    first, earlier_compiled = 0, False
     if stage.name in done:
         state = done[stage.name]
         try:
@@ -269,11 +277,14 @@ def _epochs(run: Run, stage: Epochs, done: dict, result: Fit) -> Trained:
             scheduler.load_state_dict(state["scheduler"])
             torch.set_rng_state(state["torch_rng"])
             history, metrics, first = list(state["history"]), dict(state["metrics"]), int(state["epoch"])
+            earlier_compiled = bool(state.get("compiled", False))
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
             raise refuse_resume(run.checkpoint, exc) from None
         run.say(f"resuming from {run.checkpoint} after epoch {first} of {stage.name}")
 
     network.train()
+    stepping, compiled = for_training(network, stage.compile and first < stage.epochs, run.device, run.say)
+    compiled = compiled or earlier_compiled
     for epoch in range(first, stage.epochs):
         rng = np.random.default_rng([run.seed, epoch])
         generator = torch.Generator().manual_seed(run.seed * 1000 + epoch)
@@ -282,7 +293,7 @@ def _epochs(run: Run, stage: Epochs, done: dict, result: Fit) -> Trained:
         bar = tqdm(range(steps), desc=f"epoch {epoch + 1}/{stage.epochs}", unit="step", disable=not run.progress)
         for step in bar:
             batch = Batch(epoch, order[step * stage.batch_size : (step + 1) * stage.batch_size], rng, generator)
-            loss, values = hooks.loss(network, batch)
+            loss, values = hooks.loss(stepping, batch)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
@@ -307,9 +318,10 @@ def _epochs(run: Run, stage: Epochs, done: dict, result: Fit) -> Trained:
             "history": history,
             "metrics": metrics,
             "epoch": epoch + 1,
+            "compiled": compiled,
         }
         _save(run, done, result)
-    return Trained(network.eval(), history, metrics, first)
+    return Trained(network.eval(), history, metrics, first, compiled)
 
 
 def _validates(stage: Epochs, epoch: int) -> bool:
