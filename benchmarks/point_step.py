@@ -11,7 +11,7 @@ AdamW, deterministic algorithms on, as ``train`` runs them) and the ratio. A thi
 times the shipped form with torch's deterministic default of filling every new tensor with
 NaN, which ``training.engine.deterministic`` turns off (the same parameters either way,
 ``tests/test_training_engine.py``). A fourth row runs the shipped form's steps through
-``torch.compile`` as ``train`` does (``training.compiled``; the same network to rounding,
+``torch.compile`` as ``train`` does (``training.compiled``; the same computation to rounding,
 ``tests/test_training_engine.py``). The first step of each form warms up and is not counted
 (for the compiled form it is the compile, about a minute). Inference is not timed: without gradients the
 block takes the textbook form itself.

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -187,7 +188,9 @@ def test_training_runs_validates_and_resumes(tiny_dataset, tmp_path):
     for (name, a), (_, b) in zip(network.state_dict().items(), again.state_dict().items(), strict=True):
         assert torch.allclose(a.float(), b.float(), atol=1e-5), name
     assert second["history"] == first["history"]
-    resumed = train_point_segmentation(tiny_dataset, tmp_path / "a.pt", config, SMALL, progress=False, tuning=grid)
+    # Compiled or eager steps are not part of what a checkpoint must match.
+    compiled = replace(config, compile=True)
+    resumed = train_point_segmentation(tiny_dataset, tmp_path / "a.pt", compiled, SMALL, progress=False, tuning=grid)
     assert resumed["history"] == first["history"]  # nothing left to train
     # Tuning on a second validation set (here the same scenes) re-tunes a finished run.
     twice = train_point_segmentation(
@@ -456,13 +459,16 @@ def test_local_geometry_finds_planes_spheres_and_lines():
 def test_the_refiners_inputs_computed_ahead_give_the_same_answer():
     """Training computes the local geometry in the thread that draws the next batch
     (``ProposalNet.inputs``); ``forward`` then takes the complete inputs as they are."""
-    from clutter_shape.segmentation.refine import ProposalNet
+    from clutter_shape.segmentation.refine import ProposalNet, local_geometry
 
     torch.manual_seed(0)
     network = ProposalNet(11, 32, local_geometry=16).eval()
     features = torch.randn(4, 64, 4, generator=torch.Generator().manual_seed(1))
     ahead = network.inputs(features)
-    assert ahead.shape == (4, 64, 9) and torch.equal(network.inputs(ahead), ahead)
+    assert torch.equal(ahead, torch.cat([features, local_geometry(features[:, :, :3], 16)], dim=2))
+    assert torch.equal(network.inputs(ahead), ahead)  # complete inputs are not extended again
+    first = network.points[0]  # the first layer sees the 9 channels either way
+    assert first.in_channels == ahead.shape[2] == 9
     for raw, computed in zip(network(features), network(ahead), strict=True):
         assert torch.equal(raw, computed)
     plain = ProposalNet(11, 32).eval()

@@ -82,7 +82,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         dest="compile",
         action="store_false",
         help="segmentation, point: train the backbone eagerly instead of through torch.compile (slower; the "
-        "same network to rounding)",
+        "same computation to rounding)",
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.set_defaults(run=run)

@@ -103,8 +103,9 @@ class TrainConfig:
     the refiner, 8-12 s on 2 CPU cores, and the untuned figure says little (the tuning
     after the epochs picks the grouping): every epoch, it was 1.5-2 min of README's command."""
     compile: bool = True
-    """Train the backbone's steps through ``torch.compile`` (``training.compiled``): 0.68 s a
-    step against 1.12 s eagerly on 2 CPU cores, the same network to rounding. Falls back to
+    """Train the backbone's steps through ``torch.compile`` (``training.compiled``): 0.72 s a
+    step against 1.28 s eagerly on 2 CPU cores, the same computation to rounding (the trained
+    weights drift apart from an eager run's as rounding does). Falls back to
     eager, with a line saying why, where the compiler does not work (no C++ compiler, say);
     ``train --no-compile`` asks for eager. Not part of what a checkpoint must match."""
     device: str = "cpu"

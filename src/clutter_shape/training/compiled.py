@@ -3,11 +3,12 @@
 The point backbone is a chain of small memory-bound steps per kNN block (gather, batch
 norm, ReLU, max, add) over tens of thousands of points. Run eagerly, each step reads and
 writes its whole tensor; compiled, Inductor fuses them into a few C++ loops. On 2 CPU cores
-a training step of the shipped network took 0.68 s compiled against 1.12 s eagerly
-(``benchmarks/point_step.py``), for a one-off compile of about a minute. The network, its
-parameters and its function are the same; only the order of floating-point operations
-inside the fused loops changes, so a compiled run's weights agree with an eager run's to
-rounding, not bit for bit. Two compiled runs on one machine agree bit for bit
+a training step of the shipped network took 0.72 s compiled against 1.28 s eagerly
+(``benchmarks/point_step.py``), for compiles of one to two minutes in a run's first epoch.
+The network and its function are the same; only the order of floating-point operations
+inside the fused loops changes, so a step's loss and gradients agree with eager ones to
+rounding, and the trained weights drift apart from an eager run's as rounding does (two
+seeds' worth, not a bug). Two compiled runs in one process agree bit for bit
 (``tests/test_training_engine.py``).
 
 Inductor needs a working C++ compiler on CPU (and Triton on a GPU). Where it has none,
@@ -23,19 +24,28 @@ import torch
 
 
 def _probe(x: torch.Tensor) -> torch.Tensor:
-    return torch.relu(x) * 2.0 + 1.0
+    return (torch.relu(x) * 2.0 + 1.0).sum()
 
 
 @functools.cache
 def compile_problem(device: str = "cpu") -> str | None:
     """Why ``torch.compile`` cannot build kernels for ``device`` here, or None when it can.
-    Compiles and runs a three-op function once per process (a few seconds)."""
+    Compiles a small function as training does (symbolic sizes, forward and backward) and
+    runs it, once per process and device (a few seconds)."""
     try:
-        torch.compile(_probe, dynamic=False)(torch.ones(8, device=device))
+        x = torch.ones(8, device=device, requires_grad=True)
+        torch.compile(_probe, dynamic=True)(x).backward()
     except Exception as exc:  # any failure of the compiler stack means: train eagerly
-        lines = str(exc).strip().splitlines()
-        return f"{type(exc).__name__}: {lines[0] if lines else 'no message'}"[:200]
+        return f"{type(exc).__name__}: {_reason(str(exc))}"[:200]
     return None
+
+
+def _reason(message: str) -> str:
+    """The informative line of a compiler error (dynamo wraps the backend's error in a
+    "backend='inductor' raised:" line and ends with a hint to set TORCHDYNAMO_VERBOSE)."""
+    lines = [line.strip() for line in message.splitlines()]
+    useful = [line for line in lines if line and not line.startswith(("backend=", "Set TORCHDYNAMO"))]
+    return useful[0] if useful else "no message"
 
 
 def for_training(
