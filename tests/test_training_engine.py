@@ -205,42 +205,6 @@ def test_the_two_chamfer_paths_agree():
     assert chamfer_distance(a, b, samples=50) == pytest.approx(np.mean(ab**2) + np.mean(ba**2))
 
 
-def test_deterministic_mode_skips_the_nan_fill_and_trains_the_same_point_network():
-    """Training runs without torch's NaN fill of new tensors (about 12% of a point step); the
-    parameters after a few steps are the same bit for bit, and the settings come back."""
-    from clutter_shape.segmentation.config import PointNetConfig
-    from clutter_shape.segmentation.hierarchy import build_hierarchy
-    from clutter_shape.segmentation.pointnet import PointSegNet, hierarchy_tensors
-    from clutter_shape.training.engine import deterministic
-
-    rng = np.random.default_rng(3)
-    points = rng.uniform(-0.1, 0.1, (600, 3)).astype(np.float32)
-    config = PointNetConfig(channels=(8, 16, 16, 16))
-    levels = hierarchy_tensors(build_hierarchy(points, config.voxel_sizes, config.neighbours), "cpu")
-    features = torch.from_numpy(np.concatenate([points / 0.3, rng.uniform(-0.5, 0.5, (600, 3))], 1).astype(np.float32))
-    target = torch.from_numpy(rng.integers(0, 4, 600))
-
-    def trained(fill: bool) -> torch.Tensor:
-        torch.manual_seed(0)
-        network = PointSegNet(config, 4).train()
-        optimizer = torch.optim.AdamW(network.parameters(), 1e-2)
-        with deterministic():
-            assert torch.are_deterministic_algorithms_enabled()
-            assert not torch.utils.deterministic.fill_uninitialized_memory
-            torch.utils.deterministic.fill_uninitialized_memory = fill
-            for _ in range(3):
-                loss = torch.nn.functional.cross_entropy(network(features, levels)["semantic"], target)
-                optimizer.zero_grad()
-                loss.backward()
-                optimizer.step()
-        return torch.cat([p.detach().flatten() for p in network.parameters()])
-
-    before = (torch.are_deterministic_algorithms_enabled(), torch.utils.deterministic.fill_uninitialized_memory)
-    assert torch.equal(trained(True), trained(False))
-    after = (torch.are_deterministic_algorithms_enabled(), torch.utils.deterministic.fill_uninitialized_memory)
-    assert after == before
-
-
 class SmallPointHooks:
     """The point network (narrow) on one random cloud: cross-entropy of its categories."""
 
@@ -274,6 +238,34 @@ class SmallPointHooks:
 
     def summary(self, record: dict) -> str:
         return f"ce {record['ce']:.3f}"
+
+
+def test_deterministic_mode_skips_the_nan_fill_and_trains_the_same_point_network():
+    """Training runs without torch's NaN fill of new tensors (about 12% of a point step); the
+    parameters after a few steps are the same bit for bit, and the settings come back."""
+    from clutter_shape.training.engine import deterministic
+
+    hooks = SmallPointHooks()
+
+    def trained(fill: bool) -> torch.Tensor:
+        torch.manual_seed(0)
+        network = hooks.build().train()
+        optimizer = torch.optim.AdamW(network.parameters(), 1e-2)
+        with deterministic():
+            assert torch.are_deterministic_algorithms_enabled()
+            assert not torch.utils.deterministic.fill_uninitialized_memory
+            torch.utils.deterministic.fill_uninitialized_memory = fill
+            for _ in range(3):
+                loss = hooks.loss(network, None)[0]
+                optimizer.zero_grad()
+                loss.backward()
+                optimizer.step()
+        return torch.cat([p.detach().flatten() for p in network.parameters()])
+
+    before = (torch.are_deterministic_algorithms_enabled(), torch.utils.deterministic.fill_uninitialized_memory)
+    assert torch.equal(trained(True), trained(False))
+    after = (torch.are_deterministic_algorithms_enabled(), torch.utils.deterministic.fill_uninitialized_memory)
+    assert after == before
 
 
 def test_compiled_training_steps_give_the_eager_network_to_rounding(tmp_path):

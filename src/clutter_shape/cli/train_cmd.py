@@ -81,6 +81,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--no-compile",
         dest="compile",
         action="store_false",
+        default=None,  # not given: the trainer's default (TrainConfig.compile)
         help="segmentation, point: train the backbone eagerly instead of through torch.compile (slower; the "
         "same computation to rounding)",
     )
@@ -89,13 +90,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _with_options(config: Config, args: argparse.Namespace) -> Config:
-    """The task's defaults, with the options given on the command line."""
+    """The task's defaults, with the options given on the command line (``run`` has refused
+    the task-specific ones for the other tasks)."""
     given = {
         "epochs": args.epochs,
         "max_train_scenes": args.scenes,
         "val_scenes": args.val_scenes,
         "seed": args.seed,
         "device": args.device,
+        "compile": args.compile,
+        "instance_recolour": args.instance_recolour,
     }
     return replace(config, **{k: v for k, v in given.items() if v is not None})
 
@@ -125,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
             raise ClutterShapeError("--instance-recolour applies to segmentation with --method rgb only")
         if not 0.0 <= args.instance_recolour <= 1.0:  # also refuses nan
             raise ClutterShapeError(f"--instance-recolour must be a share from 0 to 1, got {args.instance_recolour}")
-    for option, given in (("--refine-also", bool(args.refine_also)), ("--no-compile", not args.compile)):
+    for option, given in (("--refine-also", bool(args.refine_also)), ("--no-compile", args.compile is not None)):
         if given and (args.task, args.method) != ("segmentation", "point"):
             raise ClutterShapeError(f"{option} applies to segmentation with --method point only")
     if args.task == "shape":
@@ -136,7 +140,7 @@ def run(args: argparse.Namespace) -> int:
         return _train_rgb(args)
     from clutter_shape.segmentation.train import grouping_name, train_point_segmentation
 
-    config = replace(_with_options(TrainConfig(), args), compile=args.compile)
+    config = _with_options(TrainConfig(), args)
     options = _trainer_options(args)
     training = train_point_segmentation(args.dataset, args.out, config, refine_also=args.refine_also, **options)
     final, grouping = training["final_val"], training["grouping"]
@@ -168,8 +172,6 @@ def _train_rgb(args: argparse.Namespace) -> int:
     from clutter_shape.segmentation.rgb.train import train_rgb_segmentation
 
     config = _with_options(ImageTrainConfig(), args)
-    if args.instance_recolour is not None:
-        config = replace(config, instance_recolour=args.instance_recolour)
     options = _trainer_options(args)
     training = train_rgb_segmentation(args.dataset, args.out, config, train_also=args.train_also, **options)
     final = training["final_val"]
