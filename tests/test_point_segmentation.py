@@ -592,14 +592,16 @@ def test_scales_are_added_greedily_while_they_gain():
     assert _add_scales(singles[0], singles, stop, score) is singles[0]
 
 
-def test_the_tuning_cache_groups_as_the_grouping_does(ten_object_scene):
-    """The tuning groups each (link, shift) once at the smallest minimum size and filters:
-    for single and multi-scale settings, and a larger minimum, the proposals are those
-    ``grouping.proposals`` gives, in the same order (so the refiner samples them alike)."""
+def test_the_tuning_cache_groups_and_scores_as_the_grouping_and_the_refiner_do(ten_object_scene):
+    """The tuning groups each (link, shift) once at the smallest minimum size and filters,
+    and scores each scale's proposals once: for single and multi-scale settings, a larger
+    minimum and eight refiner views, the proposals are those ``grouping.proposals`` gives,
+    in the same order, and the refiner's answers those of scoring that list from scratch."""
     from dataclasses import replace
 
     from clutter_shape.segmentation.grouping import proposals
     from clutter_shape.segmentation.predict import PointSegmenter
+    from clutter_shape.segmentation.refine import score_proposals
     from clutter_shape.segmentation.samples import load_sample
     from clutter_shape.segmentation.train import _Prepared, _ProposalCache
 
@@ -608,20 +610,43 @@ def test_the_tuning_cache_groups_as_the_grouping_does(ten_object_scene):
     points = item.sample.points
     outputs = shipped.outputs(points, item.sample.colors)
     base = replace(shipped.config, grouping=replace(shipped.config.grouping, more_scales=()))
-    cache = _ProposalCache([[item]], [[outputs]], base, smallest=30)
+    cache = _ProposalCache([[item]], [[outputs]], base, smallest=30, refiner=shipped.refiner)
     settings = [
         {"link_radius": 0.005, "shift_tolerance": 0.0075, "min_points": 30},
         {"link_radius": 0.005, "shift_tolerance": 0.0075, "min_points": 100},
         {"link_radius": 0.005, "shift_tolerance": 0.0075, "min_points": 60, "more_scales": ((0.004, 0.015),)},
+        {"link_radius": 0.005, "shift_tolerance": 0.0075, "min_points": 60, "refiner_views": 8},
     ]
     for chosen in settings:
         grouping = replace(base.grouping, **chosen)
         expected = proposals(points, outputs.offsets, outputs.probabilities, grouping)
-        cached = cache.grouped(chosen)[0][0]
-        assert len(cached) == len(expected) > 0
+        cached, (refined, iou) = cache.grouped(chosen)[0][0]
+        assert len(cached) == len(expected) == len(refined) == len(iou) > 0
         for (score, category, members), (s, c, m) in zip(cached, expected, strict=True):
             assert (score, category) == (s, c) and np.array_equal(members, m)
+        members = [m for _, _, m in expected]
+        views = chosen.get("refiner_views", 1)
+        scratch = score_proposals(shipped.refiner, points, members, base.refine.points, "cpu", views)
+        assert np.allclose(refined, scratch[0], atol=1e-5) and np.allclose(iou, scratch[1], atol=1e-5)
     cache.keep([(0.004, 0.015)])
-    assert list(cache.scales) == [(0.004, 0.015)]
+    assert list(cache.scales) == [(0.004, 0.015)] and {pair for pair, _ in cache.answers} == {(0.004, 0.015)}
     with pytest.raises(ValueError, match="below"):
         cache.grouped({**settings[0], "min_points": 20})
+    without_refiner = _ProposalCache([[item]], [[outputs]], base, smallest=30)
+    assert without_refiner.grouped(settings[0])[0][0][1] is None  # no refiner, no answers
+
+
+def test_a_proposals_score_does_not_depend_on_the_others_scored_with_it():
+    """Each proposal samples its points from its own seed, so adding, dropping or
+    reordering the other proposals leaves its answer as it was (to a batch's rounding)."""
+    from clutter_shape.segmentation.refine import ProposalNet, proposal_rng, score_proposals
+
+    torch.manual_seed(0)
+    network = ProposalNet(11, 32, local_geometry=16).eval()
+    points = np.random.default_rng(4).normal(scale=0.03, size=(500, 3))
+    proposals = [np.arange(0, 200), np.arange(150, 400), np.arange(10, 60), np.arange(300, 500)]
+    alone = score_proposals(network, points, proposals[1:2], 64, "cpu", views=8)
+    together = score_proposals(network, points, proposals[::-1], 64, "cpu", views=8)
+    assert np.allclose(alone[0][0], together[0][2], atol=1e-6) and np.allclose(alone[1][0], together[1][2], atol=1e-6)
+    first, again = proposal_rng(proposals[0]).random(3), proposal_rng(proposals[0].copy()).random(3)
+    assert np.array_equal(first, again) and not np.array_equal(first, proposal_rng(proposals[1]).random(3))

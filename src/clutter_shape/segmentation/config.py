@@ -144,9 +144,10 @@ class RefineConfig:
     """Points sampled from each proposal."""
     width: int = 128
     epochs: int = 60
-    """With the local geometry, 60 epochs take 15-20 min on 2 CPU cores. 40 named 81.8% of
-    the whole objects of the exact-depth validation scenes right against 92.0% for the
-    shipped model's 60 (`benchmarks/refiner_accuracy.py`, docs/training.md)."""
+    """With the local geometry, 60 epochs take about 14 min on 2 CPU cores (13.9 s an epoch
+    in README's point command). 40 named 81.8% of the whole objects of the exact-depth
+    validation scenes right against 92.0% for 60 (the refiner shipped before,
+    `benchmarks/refiner_accuracy.py`, docs/training.md)."""
     scale_range: tuple[float, float] = (0.8, 1.25)
     """Each training proposal is stretched by a factor drawn log-uniformly from this range
     per axis (x and y alike half the time), so that an unseen instance a little longer,

@@ -64,15 +64,20 @@ def instances_from_proposals(
     config: PointSegConfig,
     refiner: ProposalNet | None,
     device: str = "cpu",
+    scored: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> InstanceSet:
     """``instances_from_outputs`` after the grouping: the grouping's proposals ``found``
     (``grouping.proposals``) renamed and rescored by the refiner, overlaps resolved. The
-    tuning groups once per setting and calls this for each setting that shares a grouping."""
+    tuning groups once per setting and calls this for each setting that shares a grouping,
+    with the refiner's answers for ``found`` (``scored``: ``score_proposals``' output)
+    when it has them already."""
     if refiner is not None and found:
         members = [m for _, _, m in found]
-        refined, iou = score_proposals(
-            refiner, points, members, config.refine.points, device, config.grouping.refiner_views
-        )
+        if scored is None:
+            scored = score_proposals(
+                refiner, points, members, config.refine.points, device, config.grouping.refiner_views
+            )
+        refined, iou = scored
         semantic = np.stack([probabilities[m].mean(axis=0) for m in members])
         blended = blend_categories(refined, semantic, config.grouping.semantic_weight)
         best = blended.argmax(axis=1)

@@ -10,11 +10,14 @@ backbone's per-point scores (``GroupingConfig.semantic_weight``, see ``predict``
 
 from __future__ import annotations
 
+import zlib
+
 import numpy as np
 import torch
 from scipy.spatial import cKDTree
 from torch import nn
 
+from clutter_shape.geometry.eigen3 import smallest_eigenvector, symmetric_eigenvalues
 from clutter_shape.geometry.transforms import MIRROR_X, rotation_z
 from clutter_shape.segmentation.augment import is_identity, stretch_factors
 from clutter_shape.segmentation.config import RefineConfig
@@ -79,7 +82,8 @@ def local_geometry(xyz: torch.Tensor, neighbours: int, chunk: int = 256) -> torc
     walls (a can, a bottle) differ for it only through the pooled coordinates; these
     features say it per point. On 256 points the exact neighbours by pairwise distance are
     cheaper than a tree per proposal; they are taken ``chunk`` proposals at a time, so a
-    scene's thousand proposals need tens of MB, not a GB."""
+    scene's thousand proposals need tens of MB, not a GB. The eigenproblems are solved in
+    closed form (``geometry.eigen3``, several times faster than ``eigh``, the same to rounding)."""
     if len(xyz) > chunk:
         return torch.cat([local_geometry(part, neighbours, chunk) for part in xyz.split(chunk)])
     count = min(neighbours, xyz.shape[1])
@@ -87,8 +91,9 @@ def local_geometry(xyz: torch.Tensor, neighbours: int, chunk: int = 256) -> torc
     batch = torch.arange(xyz.shape[0], device=xyz.device)[:, None, None]
     around = xyz[batch, nearest].double()  # (b, p, k, 3)
     around = around - around.mean(dim=2, keepdim=True)
-    values, vectors = torch.linalg.eigh(around.transpose(2, 3) @ around / count)  # ascending
-    normal = vectors[..., 0]
+    covariance = around.transpose(2, 3) @ around / count
+    values = symmetric_eigenvalues(covariance)  # ascending
+    normal = smallest_eigenvector(covariance, values[..., 0])
     outward = ((xyz - xyz.mean(dim=1, keepdim=True)).double() * normal).sum(dim=2, keepdim=True)
     normal = torch.where(outward < 0, -normal, normal)
     values = values.clamp_min(0)
@@ -222,6 +227,14 @@ def view_transform(view: int, views: int) -> np.ndarray:
     return MIRROR_X @ transform if view % 2 else transform
 
 
+def proposal_rng(members: np.ndarray) -> np.random.Generator:
+    """A proposal's own random stream for scoring, seeded by its point indices. Its sample,
+    and so its score, does not depend on which other proposals are scored with it or in
+    what order: the grouping tuning scores each grouping's proposals once and reuses the
+    scores for every minimum size and every union of scales (``train._ProposalCache``)."""
+    return np.random.default_rng(zlib.crc32(np.ascontiguousarray(members, dtype=np.int64).tobytes()))
+
+
 @torch.no_grad()
 def score_proposals(
     network: ProposalNet, points: np.ndarray, proposals: list[np.ndarray], count: int, device: str, views: int = 1
@@ -231,15 +244,18 @@ def score_proposals(
     With ``views`` > 1 each proposal is scored in that many views (another sample of its
     points, turned about z and mirrored as ``view_transform`` says) and the probabilities
     and IoU are averaged: the refiner learnt with random turns, so one view's answer on an
-    unseen shape depends on how the object happens to lie. The first view is the one-view
-    answer's input, unchanged."""
+    unseen shape depends on how the object happens to lie. Each proposal's samples come
+    from ``proposal_rng``, the first view's first: it is the one-view answer's input,
+    unchanged."""
     num_categories = network.category.out_features
     if not proposals:
         return np.zeros((0, num_categories), np.float32), np.zeros(0, np.float32)
-    rng = np.random.default_rng(0)
+    streams = [proposal_rng(p) for p in proposals]
     stacked = []
     for view in range(views):
-        features = np.stack([proposal_features(points[p], count, rng) for p in proposals])
+        features = np.stack(
+            [proposal_features(points[p], count, rng) for p, rng in zip(proposals, streams, strict=True)]
+        )
         if view:
             features[:, :, :3] = features[:, :, :3] @ view_transform(view, views).T.astype(np.float32)
         stacked.append(features)

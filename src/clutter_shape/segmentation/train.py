@@ -33,7 +33,7 @@ from clutter_shape.segmentation.hierarchy import Hierarchy, build_hierarchy, con
 from clutter_shape.segmentation.model_io import save_model
 from clutter_shape.segmentation.pointnet import PointSegNet, estimate_normals, hierarchy_tensors, input_features
 from clutter_shape.segmentation.predict import PointOutputs, instances_from_outputs, instances_from_proposals
-from clutter_shape.segmentation.refine import ProposalExamples, ProposalNet, train_refiner
+from clutter_shape.segmentation.refine import ProposalExamples, ProposalNet, score_proposals, train_refiner
 from clutter_shape.segmentation.samples import CloudSample, load_samples
 from clutter_shape.training import Batch, Epochs, Fit, Once, Run, fit
 from clutter_shape.training.tuning import tuning_row
@@ -134,17 +134,19 @@ def _grouped_ap(
     config: PointSegConfig,
     refiner: ProposalNet | None,
     device: str,
-    grouped: list[list[tuple[float, int, np.ndarray]]] | None = None,
+    grouped: list[Grouped] | None = None,
 ):
     """Segmentation AP of the full method on prepared scenes; ``grouped``: each scene's
-    proposals under ``config.grouping``, when already grouped (``_ProposalCache``)."""
+    proposals under ``config.grouping`` and the refiner's answers for them, when the
+    tuning has them already (``_ProposalCache``)."""
     scenes = []
     for k, (item, out) in enumerate(zip(items, outputs, strict=True)):
         points = item.sample.points
         if grouped is None:
             found = instances_from_outputs(points, out.offsets, out.probabilities, config, refiner, device)
         else:
-            found = instances_from_proposals(points, out.probabilities, grouped[k], config, refiner, device)
+            kept, scored = grouped[k]
+            found = instances_from_proposals(points, out.probabilities, kept, config, refiner, device, scored)
         scenes.append(
             SceneInstances(
                 item.sample.instance, item.sample.instance_category, found.instance, found.category, found.score
@@ -153,25 +155,42 @@ def _grouped_ap(
     return segmentation_ap(scenes, CATEGORY_NAMES)
 
 
+Proposals = list[tuple[float, int, np.ndarray]]
+"""A scene's proposals as ``grouping.proposals`` gives them: (score, category, point indices)."""
+Grouped = tuple[Proposals, tuple[np.ndarray, np.ndarray] | None]
+"""A scene's proposals and, with a refiner, its answers for them (``score_proposals``)."""
+
+
 class _ProposalCache:
-    """The tuning's groupings, each computed once per scene. The proposals of one (link
-    radius, shift tolerance) are grouped at the grid's smallest minimum size and filtered
-    for larger ones (a component is the same whatever the minimum; only whether it is kept
-    changes), and a setting of several scales takes each scale's list in turn, as
-    ``grouping.proposals`` does: the same proposals in the same order, so the same mAP as
-    grouping every setting from scratch, for a fraction of the time. ``keep`` drops the
-    scales no later stage asks for: ``tune_grouping`` holds one pair while it scores the
-    grid, the scale search's candidates (up to ``scale_candidates`` + 1) while it runs,
-    then the chosen setting's."""
+    """The tuning's groupings and the refiner's answers, each computed once per scene. The
+    proposals of one (link radius, shift tolerance) are grouped at the grid's smallest
+    minimum size and filtered for larger ones (a component is the same whatever the
+    minimum; only whether it is kept changes), and a setting of several scales takes each
+    scale's list in turn, as ``grouping.proposals`` does: the same proposals in the same
+    order as grouping every setting from scratch. The refiner scores each scale's list once
+    per number of views, and a setting takes the answers of the proposals it keeps: each
+    proposal draws its sample from its own seed (``refine.proposal_rng``), so the answers
+    are those of scoring the setting's list from scratch, to the rounding of a batch of
+    another size. ``keep`` drops the scales no later stage asks for: while it scores the
+    grid, ``tune_grouping`` holds the pairs the scale search may take (``_contenders``),
+    so the search groups and scores nothing again, then the chosen setting's."""
 
     def __init__(
-        self, sets: list[list[_Prepared]], outputs: list[list[PointOutputs]], config: PointSegConfig, smallest: int
+        self,
+        sets: list[list[_Prepared]],
+        outputs: list[list[PointOutputs]],
+        config: PointSegConfig,
+        smallest: int,
+        refiner: ProposalNet | None = None,
+        device: str = "cpu",
     ):
         self.sets, self.outputs, self.smallest = sets, outputs, smallest
         self.grouping = replace(config.grouping, more_scales=(), min_points=smallest)
-        self.scales: dict[tuple[float, float], list[list[list]]] = {}
+        self.refiner, self.device, self.sample_points = refiner, device, config.refine.points
+        self.scales: dict[tuple[float, float], list[list[Proposals]]] = {}
+        self.answers: dict[tuple[tuple[float, float], int], list[list[tuple[np.ndarray, np.ndarray]]]] = {}
 
-    def _scale(self, pair: tuple[float, float]) -> list[list[list]]:
+    def _scale(self, pair: tuple[float, float]) -> list[list[Proposals]]:
         if pair not in self.scales:
             grouping = replace(self.grouping, link_radius=pair[0], shift_tolerance=pair[1])
             self.scales[pair] = [
@@ -183,21 +202,59 @@ class _ProposalCache:
             ]
         return self.scales[pair]
 
-    def grouped(self, settings: dict) -> list[list[list]]:
-        """Per set, per scene: the proposals of these grouping settings."""
+    def _answers(self, pair: tuple[float, float], views: int) -> list[list[tuple[np.ndarray, np.ndarray]]]:
+        if (pair, views) not in self.answers:
+            self.answers[pair, views] = [
+                [
+                    score_proposals(
+                        self.refiner,
+                        item.sample.points,
+                        [m for _, _, m in found],
+                        self.sample_points,
+                        self.device,
+                        views,
+                    )
+                    for item, found in zip(items, scale, strict=True)
+                ]
+                for items, scale in zip(self.sets, self._scale(pair), strict=True)
+            ]
+        return self.answers[pair, views]
+
+    def grouped(self, settings: dict) -> list[list[Grouped]]:
+        """Per set, per scene: the proposals of these grouping settings, and with a refiner
+        its answers for them in ``settings["refiner_views"]`` views (default 1)."""
         pairs = [(settings["link_radius"], settings["shift_tolerance"]), *settings.get("more_scales", ())]
         minimum = settings["min_points"]
         if minimum < self.smallest:
             raise ValueError(f"min_points {minimum} is below the cache's {self.smallest}")
         per_scale = [self._scale(tuple(pair)) for pair in pairs]
-        return [
-            [[p for scale in per_scale for p in scale[s][k] if len(p[2]) >= minimum] for k in range(len(self.sets[s]))]
-            for s in range(len(self.sets))
-        ]
+        views = settings.get("refiner_views", 1)
+        answers = [self._answers(tuple(pair), views) for pair in pairs] if self.refiner is not None else None
+        result = []
+        for s in range(len(self.sets)):
+            scenes = []
+            for k in range(len(self.sets[s])):
+                kept = [np.array([len(p[2]) >= minimum for p in scale[s][k]], bool) for scale in per_scale]
+                found = [
+                    p
+                    for scale, keep in zip(per_scale, kept, strict=True)
+                    for p, ok in zip(scale[s][k], keep, strict=True)
+                    if ok
+                ]
+                scored = None
+                if answers is not None:
+                    refined = [a[s][k][0][keep] for a, keep in zip(answers, kept, strict=True)]
+                    iou = [a[s][k][1][keep] for a, keep in zip(answers, kept, strict=True)]
+                    scored = (np.concatenate(refined), np.concatenate(iou))
+                scenes.append((found, scored))
+            result.append(scenes)
+        return result
 
     def keep(self, pairs: list[tuple[float, float]]) -> None:
         for pair in [p for p in self.scales if p not in pairs]:
             del self.scales[pair]
+        for key in [key for key in self.answers if key[0] not in pairs]:
+            del self.answers[key]
 
 
 def grouping_name(settings: dict) -> str:
@@ -232,7 +289,7 @@ def tune_grouping(
     # A single setting is one scale, whatever scales the given config carries.
     config = replace(config, grouping=replace(config.grouping, more_scales=()))
 
-    cache = _ProposalCache(sets, outputs, config, min(grid.min_points))
+    cache = _ProposalCache(sets, outputs, config, min(grid.min_points), refiner, device)
 
     def score(settings: dict) -> tuple[tuple[float, float], dict]:
         tried = replace(config, grouping=replace(config.grouping, **settings))
@@ -248,7 +305,7 @@ def tune_grouping(
     singles = []
     for link, shift in itertools.product(grid.link_radii, grid.shift_tolerances):
         singles += [score({"link_radius": link, "shift_tolerance": shift, "min_points": n}) for n in grid.min_points]
-        cache.keep([])  # each (link, shift) is grouped once; the scale search groups its few again
+        cache.keep(_contenders(singles, grid))  # each (link, shift) is grouped once
     best = max(singles, key=lambda row: row[0])
     if refiner is not None and grid.max_scales > 1:
         best = _add_scales(best, singles, grid, score)
@@ -262,14 +319,28 @@ def tune_grouping(
     return dict(best[1]), results
 
 
+def _scale_pair(settings: dict) -> tuple[float, float]:
+    return settings["link_radius"], settings["shift_tolerance"]
+
+
+def _contenders(singles: list[tuple], grid: GroupingTuningConfig) -> list[tuple[float, float]]:
+    """The (link, shift) pairs among the ``scale_candidates`` + 1 best scored so far at some
+    minimum size: whichever setting wins the grid, the scale search takes its candidates
+    from these, so the cache keeps their proposals and answers (tens of MB per pair for 30
+    scenes) and drops the others'."""
+    keep = set()
+    for minimum in grid.min_points:
+        rows = sorted((r for r in singles if r[1]["min_points"] == minimum), key=lambda r: r[0], reverse=True)
+        keep |= {_scale_pair(row[1]) for row in rows[: grid.scale_candidates + 1]}
+    return list(keep)
+
+
 def _add_scales(best: tuple, singles: list[tuple], grid: GroupingTuningConfig, score) -> tuple:
     """Greedy forward selection of ``GroupingConfig.more_scales``: candidates are the best
     ``grid.scale_candidates`` other (link, shift) pairs at the chosen minimum size; each round
     adds the one whose union scores best, while it gains ``grid.min_scale_gain`` mean mAP."""
 
-    def pair(settings: dict) -> tuple[float, float]:
-        return settings["link_radius"], settings["shift_tolerance"]
-
+    pair = _scale_pair
     same_size = [row for row in singles if row[1]["min_points"] == best[1]["min_points"]]
     ranked = sorted((row for row in same_size if pair(row[1]) != pair(best[1])), key=lambda row: row[0], reverse=True)
     candidates = [pair(row[1]) for row in ranked[: grid.scale_candidates]]
