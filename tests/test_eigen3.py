@@ -49,3 +49,18 @@ def test_a_hand_made_matrix_and_the_degenerate_ones():
     assert torch.allclose(values, torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64), atol=1e-7)
     across = smallest_eigenvector(line, values[0])
     assert torch.isfinite(across).all() and abs(float(across[0])) < 1e-6
+
+
+def test_tiny_matrices_give_finite_values_and_unit_vectors():
+    """Where spread cubed or the cross products' squared norms would underflow, the values
+    stay finite and the vector a unit vector (float64 and float32)."""
+    for matrix in (
+        torch.diag(torch.tensor([1e-120, 2e-120, 0.0], dtype=torch.float64)),
+        torch.diag(torch.tensor([1e-16, 2e-16, 0.0], dtype=torch.float32)),
+    ):
+        values = symmetric_eigenvalues(matrix)
+        assert torch.isfinite(values).all()
+        largest = float(matrix.abs().max())
+        assert torch.allclose(values, torch.diagonal(matrix).sort().values, rtol=0, atol=1e-6 * largest)
+        normal = smallest_eigenvector(matrix, values[0])
+        assert torch.allclose(normal.abs(), torch.tensor([0.0, 0.0, 1.0], dtype=matrix.dtype))

@@ -592,11 +592,12 @@ def test_scales_are_added_greedily_while_they_gain():
     assert _add_scales(singles[0], singles, stop, score) is singles[0]
 
 
-def test_the_tuning_cache_groups_and_scores_as_the_grouping_and_the_refiner_do(ten_object_scene):
+def test_the_tuning_cache_groups_and_scores_as_the_grouping_and_the_refiner_do(tiny_dataset, ten_object_scene):
     """The tuning groups each (link, shift) once at the smallest minimum size and filters,
     and scores each scale's proposals once: for single and multi-scale settings, a larger
-    minimum and eight refiner views, the proposals are those ``grouping.proposals`` gives,
-    in the same order, and the refiner's answers those of scoring that list from scratch."""
+    minimum and another number of refiner views, in two sets of unequal length, each
+    scene's proposals are those ``grouping.proposals`` gives, in the same order, and the
+    refiner's answers those of scoring that list from scratch."""
     from dataclasses import replace
 
     from clutter_shape.segmentation.grouping import proposals
@@ -606,34 +607,69 @@ def test_the_tuning_cache_groups_and_scores_as_the_grouping_and_the_refiner_do(t
     from clutter_shape.segmentation.train import _Prepared, _ProposalCache
 
     shipped = PointSegmenter()
-    item = _Prepared(load_sample(ten_object_scene), shipped.config)
-    points = item.sample.points
-    outputs = shipped.outputs(points, item.sample.colors)
+    paths = (tiny_dataset / "val" / "000000", ten_object_scene)
+    items = [_Prepared(load_sample(path), shipped.config) for path in paths]
+    outputs = [shipped.outputs(item.sample.points, item.sample.colors) for item in items]
+    sets, set_outputs = [items, items[1:]], [outputs, outputs[1:]]
     base = replace(shipped.config, grouping=replace(shipped.config.grouping, more_scales=()))
-    cache = _ProposalCache([[item]], [[outputs]], base, smallest=30, refiner=shipped.refiner)
+    cache = _ProposalCache(sets, set_outputs, base, smallest=30, refiner=shipped.refiner)
+    other_views = 1 if base.grouping.refiner_views != 1 else 8
     settings = [
         {"link_radius": 0.005, "shift_tolerance": 0.0075, "min_points": 30},
         {"link_radius": 0.005, "shift_tolerance": 0.0075, "min_points": 100},
         {"link_radius": 0.005, "shift_tolerance": 0.0075, "min_points": 60, "more_scales": ((0.004, 0.015),)},
-        {"link_radius": 0.005, "shift_tolerance": 0.0075, "min_points": 60, "refiner_views": 8},
+        {"link_radius": 0.005, "shift_tolerance": 0.0075, "min_points": 60, "refiner_views": other_views},
     ]
     for chosen in settings:
-        grouping = replace(base.grouping, **chosen)
-        expected = proposals(points, outputs.offsets, outputs.probabilities, grouping)
-        cached, (refined, iou) = cache.grouped(chosen)[0][0]
-        assert len(cached) == len(expected) == len(refined) == len(iou) > 0
-        for (score, category, members), (s, c, m) in zip(cached, expected, strict=True):
-            assert (score, category) == (s, c) and np.array_equal(members, m)
-        members = [m for _, _, m in expected]
-        views = chosen.get("refiner_views", 1)
-        scratch = score_proposals(shipped.refiner, points, members, base.refine.points, "cpu", views)
-        assert np.allclose(refined, scratch[0], atol=1e-5) and np.allclose(iou, scratch[1], atol=1e-5)
+        grouping = replace(base.grouping, **chosen)  # a setting without views scores the config's
+        grouped = cache.grouped(chosen)
+        assert [len(scenes) for scenes in grouped] == [2, 1]
+        for scenes, items_of_set, outs in zip(grouped, sets, set_outputs, strict=True):
+            for (cached, (refined, iou)), item, out in zip(scenes, items_of_set, outs, strict=True):
+                points = item.sample.points
+                expected = proposals(points, out.offsets, out.probabilities, grouping)
+                assert len(cached) == len(expected) == len(refined) == len(iou) > 0
+                for (score, category, members), (s, c, m) in zip(cached, expected, strict=True):
+                    assert (score, category) == (s, c) and np.array_equal(members, m)
+                members = [m for _, _, m in expected]
+                scratch = score_proposals(
+                    shipped.refiner, points, members, base.refine.points, "cpu", grouping.refiner_views
+                )
+                assert np.allclose(refined, scratch[0], atol=1e-5) and np.allclose(iou, scratch[1], atol=1e-5)
     cache.keep([(0.004, 0.015)])
     assert list(cache.scales) == [(0.004, 0.015)] and {pair for pair, _ in cache.answers} == {(0.004, 0.015)}
     with pytest.raises(ValueError, match="below"):
         cache.grouped({**settings[0], "min_points": 20})
-    without_refiner = _ProposalCache([[item]], [[outputs]], base, smallest=30)
+    without_refiner = _ProposalCache([items], [outputs], base, smallest=30)
     assert without_refiner.grouped(settings[0])[0][0][1] is None  # no refiner, no answers
+
+
+def test_the_scale_search_asks_only_for_the_contenders_the_cache_kept():
+    """Whatever the grid's scores (ties included), every pair ``_add_scales`` scores is
+    among ``_contenders``, the pairs the tuning keeps after the grid."""
+    from clutter_shape.segmentation.config import GroupingTuningConfig
+    from clutter_shape.segmentation.train import _add_scales, _contenders
+
+    grid = GroupingTuningConfig(scale_candidates=3, max_scales=3, min_scale_gain=-1.0)
+    pairs = [(link, shift) for link in grid.link_radii for shift in grid.shift_tolerances]
+    rng = np.random.default_rng(0)
+    for trial in range(20):
+        singles = []
+        for link, shift in pairs:
+            for n in grid.min_points:
+                mAP = float(rng.integers(0, 4)) if trial % 2 else float(rng.random())  # ties in odd trials
+                singles.append(((mAP, 0.0), {"link_radius": link, "shift_tolerance": shift, "min_points": n}))
+        kept = set(_contenders(singles, grid))
+        assert len(kept) <= len(grid.min_points) * (grid.scale_candidates + 1)
+        asked = []
+
+        def score(settings: dict, asked: list = asked) -> tuple[tuple[float, float], dict]:
+            asked.extend(tuple(p) for p in settings["more_scales"])
+            return (rng.random(), 0.0), settings
+
+        best = max(singles, key=lambda row: row[0])
+        _add_scales(best, singles, grid, score)
+        assert asked and set(asked) <= kept and (best[1]["link_radius"], best[1]["shift_tolerance"]) in kept
 
 
 def test_a_proposals_score_does_not_depend_on_the_others_scored_with_it():
@@ -648,5 +684,5 @@ def test_a_proposals_score_does_not_depend_on_the_others_scored_with_it():
     alone = score_proposals(network, points, proposals[1:2], 64, "cpu", views=8)
     together = score_proposals(network, points, proposals[::-1], 64, "cpu", views=8)
     assert np.allclose(alone[0][0], together[0][2], atol=1e-6) and np.allclose(alone[1][0], together[1][2], atol=1e-6)
-    first, again = proposal_rng(proposals[0]).random(3), proposal_rng(proposals[0].copy()).random(3)
+    first, again = proposal_rng(proposals[0]).random(3), proposal_rng(proposals[0].astype(np.int32)).random(3)
     assert np.array_equal(first, again) and not np.array_equal(first, proposal_rng(proposals[1]).random(3))

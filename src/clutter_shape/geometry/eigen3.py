@@ -21,7 +21,9 @@ import torch
 
 
 def symmetric_eigenvalues(matrices: torch.Tensor) -> torch.Tensor:
-    """(..., 3, 3) symmetric -> (..., 3) eigenvalues in ascending order (as ``eigh``)."""
+    """(..., 3, 3) symmetric -> (..., 3) eigenvalues in ascending order (as ``eigh``; where
+    two coincide, the middle one, found from the trace, may fall below the smallest by a
+    rounding error)."""
     a00, a11, a22 = matrices[..., 0, 0], matrices[..., 1, 1], matrices[..., 2, 2]
     a01, a02, a12 = matrices[..., 0, 1], matrices[..., 0, 2], matrices[..., 1, 2]
     mean = (a00 + a11 + a22) / 3
@@ -29,7 +31,9 @@ def symmetric_eigenvalues(matrices: torch.Tensor) -> torch.Tensor:
     spread = torch.sqrt((b00 * b00 + b11 * b11 + b22 * b22 + 2 * (a01 * a01 + a02 * a02 + a12 * a12)) / 6)
     # det((A - mean I) / spread) / 2 = cos(3 phi); a multiple of the identity has spread 0.
     det = b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02) + a02 * (a01 * a12 - b11 * a02)
-    half_det = det / (2 * torch.where(spread > 0, spread, torch.ones_like(spread)) ** 3)
+    # spread ** 3 underflows to 0 for tiny matrices (about 1e-100 in float64): cos(3 phi) = 0 there.
+    denominator = 2 * spread**3
+    half_det = torch.where(denominator > 0, det / torch.where(denominator > 0, denominator, 1.0), 0.0)
     phi = torch.acos(half_det.clamp(-1.0, 1.0)) / 3
     largest = mean + 2 * spread * torch.cos(phi)
     smallest = mean + 2 * spread * torch.cos(phi + 2 * math.pi / 3)
@@ -41,6 +45,10 @@ def smallest_eigenvector(matrices: torch.Tensor, smallest: torch.Tensor) -> torc
     the cross product of two rows of A - smallest I (which span the other two
     eigenvectors), of the three pairs the one of largest norm, for accuracy."""
     shifted = matrices - smallest[..., None, None] * torch.eye(3, dtype=matrices.dtype, device=matrices.device)
+    # Scaled by a power of two near its largest entry (exact: the same vector bit for bit),
+    # so that the squared norms of tiny matrices' cross products do not underflow.
+    _, exponent = torch.frexp(shifted.abs().amax(dim=(-2, -1), keepdim=True))
+    shifted = torch.ldexp(shifted, -exponent)
     rows = shifted.unbind(dim=-2)
     crosses = torch.stack(
         [

@@ -73,6 +73,8 @@ def instances_from_proposals(
     when it has them already."""
     if refiner is not None and found:
         members = [m for _, _, m in found]
+        if scored is not None and not len(scored[0]) == len(scored[1]) == len(found):
+            raise ValueError(f"{len(found)} proposals but the refiner's answers for {len(scored[1])}")
         if scored is None:
             scored = score_proposals(
                 refiner, points, members, config.refine.points, device, config.grouping.refiner_views

@@ -222,13 +222,14 @@ class _ProposalCache:
 
     def grouped(self, settings: dict) -> list[list[Grouped]]:
         """Per set, per scene: the proposals of these grouping settings, and with a refiner
-        its answers for them in ``settings["refiner_views"]`` views (default 1)."""
+        its answers for them in ``settings["refiner_views"]`` views (default: the given
+        config's, as ``tune_grouping`` scores a setting that does not name them)."""
         pairs = [(settings["link_radius"], settings["shift_tolerance"]), *settings.get("more_scales", ())]
         minimum = settings["min_points"]
         if minimum < self.smallest:
             raise ValueError(f"min_points {minimum} is below the cache's {self.smallest}")
         per_scale = [self._scale(tuple(pair)) for pair in pairs]
-        views = settings.get("refiner_views", 1)
+        views = settings.get("refiner_views", self.grouping.refiner_views)
         answers = [self._answers(tuple(pair), views) for pair in pairs] if self.refiner is not None else None
         result = []
         for s in range(len(self.sets)):
@@ -305,7 +306,9 @@ def tune_grouping(
     singles = []
     for link, shift in itertools.product(grid.link_radii, grid.shift_tolerances):
         singles += [score({"link_radius": link, "shift_tolerance": shift, "min_points": n}) for n in grid.min_points]
-        cache.keep(_contenders(singles, grid))  # each (link, shift) is grouped once
+        # Each (link, shift) is grouped and scored once; the scale search takes its candidates
+        # from the contenders, and without it no pair is asked for again.
+        cache.keep(_contenders(singles, grid) if refiner is not None and grid.max_scales > 1 else [])
     best = max(singles, key=lambda row: row[0])
     if refiner is not None and grid.max_scales > 1:
         best = _add_scales(best, singles, grid, score)
@@ -326,8 +329,9 @@ def _scale_pair(settings: dict) -> tuple[float, float]:
 def _contenders(singles: list[tuple], grid: GroupingTuningConfig) -> list[tuple[float, float]]:
     """The (link, shift) pairs among the ``scale_candidates`` + 1 best scored so far at some
     minimum size: whichever setting wins the grid, the scale search takes its candidates
-    from these, so the cache keeps their proposals and answers (tens of MB per pair for 30
-    scenes) and drops the others'."""
+    from these, so the cache keeps their proposals and answers (about 10 MB per pair for 30
+    scenes) and drops the others'. With the default grid (16 pairs, three sizes, the best
+    nine of each) that can be most of the grid."""
     keep = set()
     for minimum in grid.min_points:
         rows = sorted((r for r in singles if r[1]["min_points"] == minimum), key=lambda r: r[0], reverse=True)
