@@ -231,25 +231,27 @@ class _ProposalCache:
         per_scale = [self._scale(tuple(pair)) for pair in pairs]
         views = settings.get("refiner_views", self.grouping.refiner_views)
         answers = [self._answers(tuple(pair), views) for pair in pairs] if self.refiner is not None else None
-        result = []
-        for s in range(len(self.sets)):
-            scenes = []
-            for k in range(len(self.sets[s])):
-                kept = [np.array([len(p[2]) >= minimum for p in scale[s][k]], bool) for scale in per_scale]
-                found = [
-                    p
-                    for scale, keep in zip(per_scale, kept, strict=True)
-                    for p, ok in zip(scale[s][k], keep, strict=True)
-                    if ok
-                ]
-                scored = None
-                if answers is not None:
-                    refined = [a[s][k][0][keep] for a, keep in zip(answers, kept, strict=True)]
-                    iou = [a[s][k][1][keep] for a, keep in zip(answers, kept, strict=True)]
-                    scored = (np.concatenate(refined), np.concatenate(iou))
-                scenes.append((found, scored))
-            result.append(scenes)
-        return result
+        return [
+            [self._scene(per_scale, answers, s, k, minimum) for k in range(len(self.sets[s]))]
+            for s in range(len(self.sets))
+        ]
+
+    @staticmethod
+    def _scene(per_scale: list, answers: list | None, s: int, k: int, minimum: int) -> Grouped:
+        """Scene ``k`` of set ``s``: each scale's proposals of at least ``minimum`` points in
+        turn, and the refiner's answers for them."""
+        kept = [np.array([len(p[2]) >= minimum for p in scale[s][k]], bool) for scale in per_scale]
+        found = [
+            p
+            for scale, keep in zip(per_scale, kept, strict=True)
+            for p, ok in zip(scale[s][k], keep, strict=True)
+            if ok
+        ]
+        if answers is None:
+            return found, None
+        refined = [a[s][k][0][keep] for a, keep in zip(answers, kept, strict=True)]
+        iou = [a[s][k][1][keep] for a, keep in zip(answers, kept, strict=True)]
+        return found, (np.concatenate(refined), np.concatenate(iou))
 
     def keep(self, pairs: list[tuple[float, float]]) -> None:
         for pair in [p for p in self.scales if p not in pairs]:
