@@ -73,12 +73,12 @@ def instances_from_proposals(
     when it has them already."""
     if refiner is not None and found:
         members = [m for _, _, m in found]
-        if scored is not None and not len(scored[0]) == len(scored[1]) == len(found):
-            raise ValueError(f"{len(found)} proposals but the refiner's answers for {len(scored[1])}")
         if scored is None:
             scored = score_proposals(
                 refiner, points, members, config.refine.points, device, config.grouping.refiner_views
             )
+        elif not len(scored[0]) == len(scored[1]) == len(found):
+            raise ValueError(f"{len(found)} proposals but the refiner's answers for {len(scored[1])}")
         refined, iou = scored
         semantic = np.stack([probabilities[m].mean(axis=0) for m in members])
         blended = blend_categories(refined, semantic, config.grouping.semantic_weight)

@@ -224,13 +224,13 @@ class _ProposalCache:
         """Per set, per scene: the proposals of these grouping settings, and with a refiner
         its answers for them in ``settings["refiner_views"]`` views (default: the given
         config's, as ``tune_grouping`` scores a setting that does not name them)."""
-        pairs = [(settings["link_radius"], settings["shift_tolerance"]), *settings.get("more_scales", ())]
+        pairs = _scale_pairs(settings)
         minimum = settings["min_points"]
         if minimum < self.smallest:
             raise ValueError(f"min_points {minimum} is below the cache's {self.smallest}")
-        per_scale = [self._scale(tuple(pair)) for pair in pairs]
+        per_scale = [self._scale(pair) for pair in pairs]
         views = settings.get("refiner_views", self.grouping.refiner_views)
-        answers = [self._answers(tuple(pair), views) for pair in pairs] if self.refiner is not None else None
+        answers = [self._answers(pair, views) for pair in pairs] if self.refiner is not None else None
         return [
             [self._scene(per_scale, answers, s, k, minimum) for k in range(len(self.sets[s]))]
             for s in range(len(self.sets))
@@ -314,8 +314,7 @@ def tune_grouping(
     best = max(singles, key=lambda row: row[0])
     if refiner is not None and grid.max_scales > 1:
         best = _add_scales(best, singles, grid, score)
-    chosen = [(best[1]["link_radius"], best[1]["shift_tolerance"]), *best[1].get("more_scales", ())]
-    cache.keep([tuple(pair) for pair in chosen])  # the last stages regroup nothing
+    cache.keep(_scale_pairs(best[1]))  # the last stages regroup nothing
     # The last stages change only the proposals' names and scores: each tries its values at
     # the grouping chosen so far.
     for name, values in (("semantic_weight", grid.semantic_weights), ("refiner_views", grid.refiner_views)):
@@ -328,6 +327,16 @@ def _scale_pair(settings: dict) -> tuple[float, float]:
     return settings["link_radius"], settings["shift_tolerance"]
 
 
+def _scale_pairs(settings: dict) -> list[tuple[float, float]]:
+    """Every (link, shift) a setting groups at: its own, then its ``more_scales``."""
+    return [_scale_pair(settings), *(tuple(pair) for pair in settings.get("more_scales", ()))]
+
+
+def _ranked(singles: list[tuple], minimum: int) -> list[tuple]:
+    """The grid's rows of one minimum size, best first (ties in the grid's order)."""
+    return sorted((row for row in singles if row[1]["min_points"] == minimum), key=lambda row: row[0], reverse=True)
+
+
 def _contenders(singles: list[tuple], grid: GroupingTuningConfig) -> list[tuple[float, float]]:
     """The (link, shift) pairs among the ``scale_candidates`` + 1 best scored so far at some
     minimum size: whichever setting wins the grid, the scale search takes its candidates
@@ -336,8 +345,7 @@ def _contenders(singles: list[tuple], grid: GroupingTuningConfig) -> list[tuple[
     nine of each) that can be most of the grid."""
     keep = set()
     for minimum in grid.min_points:
-        rows = sorted((r for r in singles if r[1]["min_points"] == minimum), key=lambda r: r[0], reverse=True)
-        keep |= {_scale_pair(row[1]) for row in rows[: grid.scale_candidates + 1]}
+        keep |= {_scale_pair(row[1]) for row in _ranked(singles, minimum)[: grid.scale_candidates + 1]}
     return list(keep)
 
 
@@ -346,10 +354,8 @@ def _add_scales(best: tuple, singles: list[tuple], grid: GroupingTuningConfig, s
     ``grid.scale_candidates`` other (link, shift) pairs at the chosen minimum size; each round
     adds the one whose union scores best, while it gains ``grid.min_scale_gain`` mean mAP."""
 
-    pair = _scale_pair
-    same_size = [row for row in singles if row[1]["min_points"] == best[1]["min_points"]]
-    ranked = sorted((row for row in same_size if pair(row[1]) != pair(best[1])), key=lambda row: row[0], reverse=True)
-    candidates = [pair(row[1]) for row in ranked[: grid.scale_candidates]]
+    others = [row for row in _ranked(singles, best[1]["min_points"]) if _scale_pair(row[1]) != _scale_pair(best[1])]
+    candidates = [_scale_pair(row[1]) for row in others[: grid.scale_candidates]]
     while len(best[1].get("more_scales", ())) + 1 < grid.max_scales:
         chosen = best[1].get("more_scales", ())
         tried = [score({**best[1], "more_scales": (*chosen, extra)}) for extra in candidates if extra not in chosen]
