@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -14,12 +15,14 @@ from scipy import ndimage
 from clutter_shape.cli.main import main
 from clutter_shape.dataset.predictions import load_segmentation, load_view_masks
 from clutter_shape.dataset.reader import load_scene
+from clutter_shape.errors import ClutterShapeError
 from clutter_shape.objects.categories import CATEGORY_NAMES
 from clutter_shape.segmentation.rgb.config import (
     DetectConfig,
     ImageNetConfig,
     ImageTrainConfig,
     MergeConfig,
+    NamingConfig,
     RGBSegConfig,
 )
 from clutter_shape.segmentation.rgb.data import depth_normals, network_input, scene_view_images, smooth_depth
@@ -43,7 +46,10 @@ from clutter_shape.segmentation.rgb.train import (
 )
 from clutter_shape.sim.generate import generate_split
 
-SMALL = RGBSegConfig(network=ImageNetConfig(channels=(8, 8, 16, 16, 16), fpn=16, prototypes=4))
+SMALL = RGBSegConfig(
+    network=ImageNetConfig(channels=(8, 8, 16, 16, 16), fpn=16, prototypes=4),
+    naming=NamingConfig(widths=(8, 8, 16, 16), hidden=16, epochs=1, views_per_step=4, min_pixels=20),
+)
 
 
 @pytest.fixture(scope="module")
@@ -107,6 +113,7 @@ def test_detect_assembles_cropped_masks_and_suppresses_duplicates():
     prototypes[0, 0, 20:60, 100:140] = 10.0  # a second blob outside the box: cropped away
     heatmap = torch.full((1, len(CATEGORY_NAMES), h8, w8), -10.0)
     heatmap[0, 2, 10, 15] = 5.0  # centre at input pixel (84, 124)
+    heatmap[0, 7, 11, 15] = 1.0  # a rival category's weaker peak a cell away
     box = torch.zeros(1, 4, h8, w8)
     box[0, 0, 10, 15] = box[0, 1, 10, 15] = np.log(10.0)  # 80x80 input pixels
     box[0, 2, 10, 15] = box[0, 3, 10, 15] = 0.0
@@ -115,6 +122,10 @@ def test_detect_assembles_cropped_masks_and_suppresses_duplicates():
     outputs = {"prototypes": prototypes, "heatmap": heatmap, "box": box, "coefficients": coefficients}
     found = detect(outputs, 0, DetectConfig(), (240, 320))
     assert list(found.category) == [2] and found.score[0] > 0.99
+    # the heat of every category at the peak: the score on its own, the rival's 3x3 maximum on 7
+    assert found.heat.shape == (1, len(CATEGORY_NAMES)) and found.heat[0, 2] == found.score[0]
+    assert found.heat[0, 7] == pytest.approx(1 / (1 + np.exp(-1.0)), rel=1e-5)
+    assert found.heat[0, 0] == pytest.approx(1 / (1 + np.exp(10.0)), rel=1e-4)
     rows, cols = np.nonzero(found.mask(0))
     assert abs(rows.min() - 40) <= 2 and abs(rows.max() - 119) <= 2
     assert abs(cols.min() - 80) <= 2 and abs(cols.max() - 159) <= 2  # the far blob is cut off
@@ -219,6 +230,14 @@ def test_training_runs_tunes_h_and_resumes(tiny_dataset, tmp_path):
     assert second["history"] == first["history"]
     resumed = train_rgb_segmentation(tiny_dataset, tmp_path / "a.pt", config, SMALL, progress=False)
     assert resumed["history"] == first["history"]
+    # the mask classifier trains after the network, is kept on resume, and retrains alone when its settings change
+    assert [h["epoch"] for h in first["classifier_history"]] == [1]
+    assert resumed["classifier_history"] == first["classifier_history"]
+    for key, value in model.classifier.state_dict().items():
+        assert torch.equal(value, load_rgb_model(tmp_path / "a.pt").classifier.state_dict()[key]), key
+    longer = replace(SMALL, naming=replace(SMALL.naming, epochs=2))
+    retrained = train_rgb_segmentation(tiny_dataset, tmp_path / "a.pt", config, longer, progress=False)
+    assert retrained["history"] == first["history"] and len(retrained["classifier_history"]) == 2
 
 
 def test_training_draws_views_from_another_rendering_of_the_same_scenes(capsys, tiny_dataset, tmp_path):
@@ -230,6 +249,12 @@ def test_training_draws_views_from_another_rendering_of_the_same_scenes(capsys, 
     assert plain["train_also"] == [] and mixed["train_also"] == ["ideal"]
     a, b = (load_rgb_model(tmp_path / name).network.state_dict() for name in ("a.pt", "b.pt"))
     assert any(not torch.allclose(a[k].float(), b[k].float()) for k in a)  # the exact views were trained on
+    # the mask classifier alone learns from the views of another dataset's training scenes
+    named = train_rgb_segmentation(tiny_dataset, tmp_path / "a.pt", config, SMALL, progress=False, name_also=[ideal])
+    assert named["history"] == plain["history"] and named["name_also"] == [{"dataset": str(ideal), "scenes": 2}]
+    assert plain["name_also"] == [] and named["classifier_history"] != plain["classifier_history"]
+    with pytest.raises(ClutterShapeError, match="--name-also"):
+        train_rgb_segmentation(tiny_dataset, tmp_path / "d.pt", config, SMALL, progress=False, name_also=[tiny_dataset])
     other = tmp_path / "other"  # other scenes under the same names
     generate_split(other, "train", scenes=2, objects=(5, 5), seed=23, config=IDEAL, progress=False)
     out = tmp_path / "c.pt"
@@ -340,6 +365,7 @@ def test_the_shipped_model_segments_a_fresh_scene(ten_object_scene):
     assert SHIPPED_RGB_MODEL.is_file() and SHIPPED_RGB_MODEL.stat().st_size < 8e6
     segmenter = RGBSegmenter()
     assert segmenter.model.training["train_scenes"] >= 100
+    assert segmenter.naming and segmenter.model.training["classifier_history"][-1]["val_accuracy"] > 0.8
     scene = load_scene(ten_object_scene)
     cloud = fuse_scene(scene)
     found = segmenter.segment(scene, cloud.points)
@@ -351,3 +377,28 @@ def test_the_shipped_model_segments_a_fresh_scene(ten_object_scene):
         found.instance_score,
     )
     assert segmentation_ap([blind], ["object"]).AP50 > 0.5
+
+
+def test_merging_at_several_h_in_one_pass_equals_merging_at_each(ten_object_scene):
+    """The tuning merges once per scene for every h: the unions below a smaller h are the first
+    of a larger one's, so each h's instances are the pass's as they stood when it was reached."""
+    from clutter_shape.geometry.pointcloud import fuse_scene
+    from clutter_shape.segmentation.rgb.merge import merge_partitions_at, partitions
+    from clutter_shape.segmentation.rgb.predict import RGBSegmenter
+
+    segmenter = RGBSegmenter()
+    scene = load_scene(ten_object_scene)
+    points = fuse_scene(scene).points
+    parts = partitions(points, scene.views, segmenter.view_masks(scene), segmenter.merge)
+    assert len(parts) > 10
+    thresholds = [THRESHOLDS[5], THRESHOLDS[0], THRESHOLDS[-1], THRESHOLDS[3], 1e-9]  # in any order
+    for across in (False, True):
+        together = merge_partitions_at(points, parts, thresholds, across)
+        counts = []
+        for threshold, merged in zip(thresholds, together, strict=True):
+            alone = merge_partitions(points, parts, threshold, across)
+            assert [(p.points.tolist(), p.category, p.views, p.scores) for p in merged] == [
+                (p.points.tolist(), p.category, p.views, p.scores) for p in alone
+            ]
+            counts.append(len(merged))
+        assert counts[4] == len(parts) and counts[2] < counts[1]  # nothing united below 1e-9; more at larger h

@@ -40,6 +40,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "taking the category its masks' scores favour (default: the model's, tuned on validation)",
     )
     parser.add_argument(
+        "--naming",
+        choices=("classifier", "detector"),
+        help="rgb: name each mask by the model's mask classifier (the default where the model has one) or by "
+        "the detector's centre heatmap alone (the paper's way)",
+    )
+    parser.add_argument(
         "--semantic-weight",
         type=float,
         help="point: weight of the backbone's per-point scores against the refiner's in each instance's "
@@ -84,7 +90,12 @@ def _segmenter(
         from clutter_shape.segmentation.rgb.detect import mask_set
         from clutter_shape.segmentation.rgb.predict import RGBSegmenter
 
-        rgb = RGBSegmenter(args.model, args.device)
+        rgb = RGBSegmenter(args.model, args.device, naming=args.naming != "detector")
+        if args.naming == "classifier" and not rgb.naming:
+            raise ClutterShapeError(
+                f"--naming classifier: the model {args.model or 'shipped'} has no mask classifier (train one with "
+                "clutter-shape train segmentation DATASET --method rgb)"
+            )
         if args.merge_categories is not None:
             rgb = rgb.with_merge(across_categories=args.merge_categories == "any")
 
@@ -109,8 +120,9 @@ def _segmenter(
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.merge_categories is not None and args.method != "rgb":
-        raise ClutterShapeError("--merge-categories belongs to --method rgb")
+    for given, flag in ((args.merge_categories, "--merge-categories"), (args.naming, "--naming")):
+        if given is not None and args.method != "rgb":
+            raise ClutterShapeError(f"{flag} belongs to --method rgb")
     point_options = (
         (args.semantic_weight, "--semantic-weight"),
         (args.scales, "--scales"),

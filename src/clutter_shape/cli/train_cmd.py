@@ -71,6 +71,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "the training dataset alone (repeatable)",
     )
     parser.add_argument(
+        "--name-also",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="DATASET",
+        help="segmentation, rgb: the mask classifier also learns from the views of DATASET/train (its first "
+        "--scenes scenes; another dataset, e.g. more instances: docs/rgb-segmentation.md); the 2D network trains "
+        "on the training dataset alone (repeatable)",
+    )
+    parser.add_argument(
         "--instance-recolour",
         type=float,
         metavar="SHARE",
@@ -117,13 +127,19 @@ def run(args: argparse.Namespace) -> int:
         raise ClutterShapeError(f"--seed must be 0 or more, got {args.seed}")
     if not args.dataset.is_dir():
         raise ClutterShapeError(f"dataset folder not found: {args.dataset}")
-    extras = (("--tune-also", args.tune_also), ("--train-also", args.train_also), ("--refine-also", args.refine_also))
+    extras = (
+        ("--tune-also", args.tune_also),
+        ("--train-also", args.train_also),
+        ("--refine-also", args.refine_also),
+        ("--name-also", args.name_also),
+    )
     for option, others in extras:
         for other in others:
             if not other.is_dir():
                 raise ClutterShapeError(f"{option}: dataset folder not found: {other}")
-    if args.train_also and (args.task, args.method) != ("segmentation", "rgb"):
-        raise ClutterShapeError("--train-also applies to segmentation with --method rgb only")
+    for option, others in (("--train-also", args.train_also), ("--name-also", args.name_also)):
+        if others and (args.task, args.method) != ("segmentation", "rgb"):
+            raise ClutterShapeError(f"{option} applies to segmentation with --method rgb only")
     if args.instance_recolour is not None:
         if (args.task, args.method) != ("segmentation", "rgb"):
             raise ClutterShapeError("--instance-recolour applies to segmentation with --method rgb only")
@@ -173,7 +189,9 @@ def _train_rgb(args: argparse.Namespace) -> int:
 
     config = _with_options(ImageTrainConfig(), args)
     options = _trainer_options(args)
-    training = train_rgb_segmentation(args.dataset, args.out, config, train_also=args.train_also, **options)
+    training = train_rgb_segmentation(
+        args.dataset, args.out, config, train_also=args.train_also, name_also=args.name_also, **options
+    )
     final = training["final_val"]
     after = training["resumed_after_epoch"]
     resumed = f" (this run resumed after epoch {after})" if after else ""

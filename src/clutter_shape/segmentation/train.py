@@ -21,8 +21,6 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from clutter_shape.dataset.reader import some_scenes
-from clutter_shape.errors import ClutterShapeError
 from clutter_shape.evaluation.segmentation_ap import SceneInstances, segmentation_ap
 from clutter_shape.geometry.transforms import MIRROR_X, rotation_z
 from clutter_shape.objects.categories import CATEGORY_NAMES
@@ -391,13 +389,8 @@ def train_point_segmentation(
     run.settings["config"] = config.to_json()
     run.settings["train"].pop("compile")  # rounding, not what is computed: either way resumes
     run.same_run = _same_run
-    if any(Path(other).resolve() == Path(dataset).resolve() for other in refine_also):
-        raise ClutterShapeError(f"--refine-also: {dataset} is the training dataset; name another (more objects)")
-    refine_dirs = [some_scenes(Path(other), "train", train.max_train_scenes) for other in refine_also]
     refine_settings = asdict(config.refine)
-    extra = [{"dataset": str(other), "scenes": len(d)} for other, d in zip(refine_also, refine_dirs, strict=True)]
-    if extra:  # absent otherwise, so the refiner of a checkpoint written before the option is kept
-        refine_settings["refine_also"] = extra
+    refine_dirs, extra = run.more_scenes("--refine-also", refine_also, refine_settings, "refine_also")
     run.say(f"fusing {sum(len(d) for d in run.tune_dirs)} validation scenes ...")
     tune_sets = [[_Prepared(s, config) for s in load_samples(dirs)] for dirs in run.tune_dirs]
 

@@ -32,7 +32,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from clutter_shape.dataset.reader import train_val_scenes, val_scenes
+from clutter_shape.dataset.reader import some_scenes, train_val_scenes, val_scenes
+from clutter_shape.errors import ClutterShapeError
 from clutter_shape.torch_io import check_device
 from clutter_shape.training.checkpoint import checkpoint_path, read_checkpoint, refuse_resume, write_checkpoint
 from clutter_shape.training.compiled import for_training
@@ -98,6 +99,23 @@ class Run:
         tune_dirs = [val_dirs] + [val_scenes(Path(other), train.val_scenes) for other in tune_also]
         settings = {"train": asdict(train), "scenes": [d.name for d in train_dirs]}
         return cls(Path(dataset), Path(out), train, train_dirs, val_dirs, progress, settings, tune_dirs=tune_dirs)
+
+    def more_scenes(
+        self, option: str, others: Sequence[Path], settings: dict, key: str
+    ) -> tuple[list[list[Path]], list[dict]]:
+        """The first ``train.max_train_scenes`` scenes of each ``OTHER/train`` that a stage
+        learns from besides the training dataset (``--refine-also``, ``--name-also``: more
+        instances), and their record ``{"dataset", "scenes"}``, also put into the stage's
+        ``settings`` under ``key`` when there are any (absent otherwise, so a stage kept in a
+        checkpoint written before the option is still kept). Naming the training dataset
+        itself is a one-line error."""
+        if any(Path(other).resolve() == self.dataset.resolve() for other in others):
+            raise ClutterShapeError(f"{option}: {self.dataset} is the training dataset; name another (more instances)")
+        dirs = [some_scenes(Path(other), "train", self.train.max_train_scenes) for other in others]
+        records = [{"dataset": str(other), "scenes": len(d)} for other, d in zip(others, dirs, strict=True)]
+        if records:
+            settings[key] = records
+        return dirs, records
 
     @property
     def device(self) -> str:

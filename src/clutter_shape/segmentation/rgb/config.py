@@ -119,10 +119,33 @@ class MergeConfig:
 
 
 @dataclass(frozen=True)
+class NamingConfig:
+    """The mask classifier that names each detected mask again from its crop
+    (``segmentation.rgb.naming``), and its training on the ground-truth masks of the
+    training views (``train segmentation --method rgb``, after the 2D network)."""
+
+    crop: int = 48
+    """Side of a mask's crop in pixels (the masks are 20-80 pixels across at 320x240)."""
+    widths: tuple[int, ...] = (32, 64, 128, 128)
+    """Channels of its four stride-2 stages (48 -> 3 pixels)."""
+    hidden: int = 128
+    dropout: float = 0.2
+    epochs: int = 8
+    views_per_step: int = 16
+    """Training views per step; every ground-truth mask of at least ``min_pixels`` in them is an example."""
+    learning_rate: float = 3e-3
+    weight_decay: float = 1e-4
+    min_pixels: int = 50
+    """Masks with fewer pixels at the network's resolution are no training examples."""
+    seed: int = 0
+
+
+@dataclass(frozen=True)
 class RGBSegConfig:
     network: ImageNetConfig = field(default_factory=ImageNetConfig)
     detect: DetectConfig = field(default_factory=DetectConfig)
     merge: MergeConfig = field(default_factory=MergeConfig)
+    naming: NamingConfig = field(default_factory=NamingConfig)
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -139,4 +162,5 @@ class RGBSegConfig:
             network=build(ImageNetConfig, network),  # type: ignore[arg-type]
             detect=build(DetectConfig, data.get("detect", {})),  # type: ignore[arg-type]
             merge=build(MergeConfig, data.get("merge", {})),  # type: ignore[arg-type]
+            naming=build(NamingConfig, data.get("naming", {})),  # type: ignore[arg-type]
         )

@@ -25,6 +25,13 @@ class ViewMasks:
     """(m,) int64."""
     score: np.ndarray
     """(m,) float64 in 0..1, best first."""
+    heat: np.ndarray | None = None
+    """(m, C) float64 every category's centre heat at each mask's peak cell (its 3x3 maximum,
+    so a rival category peaking a cell away counts; the named category's entry is the score),
+    for the mask classifier to weigh against (``naming.name_masks``)."""
+    category_scores: np.ndarray | None = None
+    """(m, C) float64 category probabilities of each mask once the mask classifier has named
+    it (``naming.name_masks``), which the merging's votes use; None when the detector named it."""
 
     def mask(self, index: int) -> np.ndarray:
         """(H, W) bool mask ``index``."""
@@ -50,7 +57,8 @@ def mask_set(found: list[ViewMasks]) -> ViewMaskSet:
 def detect(outputs: dict[str, torch.Tensor], index: int, config: DetectConfig, size: tuple[int, int]) -> ViewMasks:
     """Instances of image ``index`` of a batch's outputs, masks at ``size`` = (height, width)."""
     heat = torch.sigmoid(outputs["heatmap"][index])  # (C, h8, w8)
-    peaks = heat * (F.max_pool2d(heat[None], 3, 1, 1)[0] == heat)
+    pooled = F.max_pool2d(heat[None], 3, 1, 1)[0]
+    peaks = heat * (pooled == heat)
     scores, flat = peaks.reshape(-1).topk(min(config.max_detections, peaks.numel()))
     keep = scores > config.score_threshold
     scores, flat = scores[keep], flat[keep]
@@ -73,8 +81,10 @@ def detect(outputs: dict[str, torch.Tensor], index: int, config: DetectConfig, s
     area = masks.flatten(1).sum(1)
     valid = area * PROTO_STRIDE**2 >= config.min_pixels
     masks, probability, scores, category = masks[valid], probability[valid], scores[valid], category[valid]
+    rivals = pooled[:, y[valid], x[valid]].T  # (n, C)
     keep = fast_nms(masks, category, scores, config.nms_iou)
     probability, scores, category = probability[keep], scores[keep], category[keep]
+    rivals = rivals[keep].scatter(1, category[:, None], scores[:, None])
     labels = np.full(size, -1, dtype=np.int64)
     if len(keep):
         # Disjoint masks: each pixel goes to the best-scored mask that claims it. Fast NMS
@@ -85,7 +95,12 @@ def detect(outputs: dict[str, torch.Tensor], index: int, config: DetectConfig, s
         for m in range(len(keep) - 1, -1, -1):  # worst first, so better masks overwrite
             owner = torch.where(claimed[m], m, owner)
         labels = owner.cpu().numpy()
-    return ViewMasks(labels, category.cpu().numpy().astype(np.int64), scores.cpu().numpy().astype(np.float64))
+    return ViewMasks(
+        labels,
+        category.cpu().numpy().astype(np.int64),
+        scores.cpu().numpy().astype(np.float64),
+        rivals.cpu().numpy().astype(np.float64),
+    )
 
 
 def fast_nms(masks: torch.Tensor, category: torch.Tensor, scores: torch.Tensor, threshold: float) -> torch.Tensor:

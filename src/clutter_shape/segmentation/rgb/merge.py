@@ -64,6 +64,16 @@ def eroded_labels(labels: np.ndarray, erosion: int) -> np.ndarray:
     return np.where(low == high, labels, -1)
 
 
+def mask_votes(found: ViewMasks, m: int) -> dict[int, float]:
+    """Mask ``m``'s votes for a union's category: its score on its category where the detector
+    named it; its score times each category's probability where the mask classifier did, so
+    that views that each lean a little the wrong way can still agree on the right name."""
+    if found.category_scores is None:
+        return {int(found.category[m]): float(found.score[m])}
+    row = found.category_scores[m]
+    return {int(c): float(found.score[m] * row[c]) for c in np.flatnonzero(row > 0)}
+
+
 def partitions(
     points: np.ndarray, views: list[ViewData], masks: list[ViewMasks], config: MergeConfig
 ) -> list[Partition]:
@@ -78,7 +88,7 @@ def partitions(
         for m, (category, score) in enumerate(zip(found.category, found.score, strict=True)):
             members = visible[order[bounds[m] : bounds[m + 1]]]  # ascending: the argsort is stable
             if len(members) >= config.min_points:
-                out.append(Partition(members, int(category), [float(score)], {k}))
+                out.append(Partition(members, int(category), [float(score)], {k}, mask_votes(found, m)))
     return out
 
 
@@ -98,8 +108,30 @@ def merge_partitions(
     other set, so chamfer >= 2 gap^2: pairs farther apart than that cannot unite and are not
     measured.
     """
+    return merge_partitions_at(cloud_points, parts, [threshold], across_categories, samples)[0]
+
+
+def merge_partitions_at(
+    cloud_points: np.ndarray,
+    parts: list[Partition],
+    thresholds: list[float],
+    across_categories: bool = False,
+    samples: int = 256,
+) -> list[list[Partition]]:
+    """``merge_partitions`` at every h of ``thresholds`` in one pass (for the tuning).
+
+    The merging unites the closest pair first whatever h is, and h only says when to stop,
+    so the unions below a smaller h are the first ones of a larger h: one run up to the
+    largest h, with the instances taken as they stand when the next union is at least each
+    h, gives each h's result (pairs the box gap rules out for the largest h are at least it
+    apart, so they are never the closest pair below it)."""
+    order = np.argsort(thresholds, kind="stable")
+    results: list[list[Partition]] = [[] for _ in thresholds]
     if len(parts) < 2:
-        return list(parts)
+        for k in order:
+            results[k] = list(parts)
+        return results
+    largest = float(thresholds[order[-1]])
     alive = list(parts)
     trees = [cKDTree(cloud_points[p.points]) for p in alive]
     boxes = np.array([[*cloud_points[p.points].min(0), *cloud_points[p.points].max(0)] for p in alive])
@@ -110,7 +142,7 @@ def merge_partitions(
         if (a.category != b.category and not across_categories) or a.views & b.views:
             return np.inf
         gap = np.maximum(0.0, np.maximum(boxes[i, :3] - boxes[j, 3:], boxes[j, :3] - boxes[i, 3:]))
-        if 2.0 * float(gap @ gap) >= threshold:
+        if 2.0 * float(gap @ gap) >= largest:
             return np.inf
         return chamfer_distance(
             cloud_points[a.points], cloud_points[b.points], trees[i], trees[j], samples=samples, workers=1
@@ -121,10 +153,13 @@ def merge_partitions(
         for j in range(i + 1, n):
             distance[i, j] = distance_between(i, j)
     active = np.ones(n, dtype=bool)
-    while True:
+    pending = list(order)  # thresholds not yet reached, smallest first
+    while pending:
         masked = np.where(active[:, None] & active[None], distance, np.inf)
         i, j = np.unravel_index(int(np.argmin(masked)), masked.shape)
-        if not np.isfinite(masked[i, j]) or masked[i, j] >= threshold:
+        while pending and not masked[i, j] < thresholds[pending[0]]:
+            results[pending.pop(0)] = [alive[k] for k in np.flatnonzero(active)]
+        if not pending:
             break
         a, b = alive[i], alive[j]
         alive[i] = a.united(b)
@@ -135,7 +170,7 @@ def merge_partitions(
         for other in np.flatnonzero(active):
             if other != i:
                 distance[min(i, other), max(i, other)] = distance_between(i, other)
-    return [alive[i] for i in np.flatnonzero(active)]
+    return results
 
 
 def instance_score(partition: Partition, num_views: int) -> float:

@@ -1,5 +1,6 @@
-"""RGB model files: the 2D network's weights, its settings and the category list (loaded
-with ``torch.load(weights_only=True)``, so a model file cannot run code)."""
+"""RGB model files: the 2D network's weights, the mask classifier's where it was trained,
+their settings and the category list (loaded with ``torch.load(weights_only=True)``, so a
+model file cannot run code)."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ from pathlib import Path
 from clutter_shape.errors import ClutterShapeError
 from clutter_shape.objects.categories import CATEGORY_NAMES
 from clutter_shape.segmentation.rgb.config import RGBSegConfig
+from clutter_shape.segmentation.rgb.naming import MaskClassifier
 from clutter_shape.segmentation.rgb.network import ImageInstanceNet
 from clutter_shape.torch_io import check_device, cpu_state, read_model_file, save_torch
 
@@ -22,9 +24,17 @@ class RGBModel:
     network: ImageInstanceNet
     config: RGBSegConfig
     training: dict
+    classifier: MaskClassifier | None = None
+    """The mask classifier (``segmentation.rgb.naming``); None in files written before it."""
 
 
-def save_rgb_model(path: Path, network: ImageInstanceNet, config: RGBSegConfig, training: dict) -> None:
+def save_rgb_model(
+    path: Path,
+    network: ImageInstanceNet,
+    config: RGBSegConfig,
+    training: dict,
+    classifier: MaskClassifier | None = None,
+) -> None:
     payload = {
         "format": FORMAT,
         "method": "rgb",
@@ -33,6 +43,8 @@ def save_rgb_model(path: Path, network: ImageInstanceNet, config: RGBSegConfig, 
         "state_dict": cpu_state(network),
         "training": training,
     }
+    if classifier is not None:
+        payload["classifier_state_dict"] = cpu_state(classifier)
     save_torch(path, payload)
 
 
@@ -50,8 +62,13 @@ def load_rgb_model(path: Path | None = None, device: str = "cpu") -> RGBModel:
         config = RGBSegConfig.from_json(payload["config"])
         network = ImageInstanceNet(config.network, len(categories))
         network.load_state_dict(payload["state_dict"])
+        classifier = None
+        if "classifier_state_dict" in payload:
+            classifier = MaskClassifier(config.network.input_channels + 1, len(categories), config.naming)
+            classifier.load_state_dict(payload["classifier_state_dict"])
+            classifier.to(device).eval()
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
         reason = str(exc).splitlines()[0][:200]
         raise ClutterShapeError(f"model file {path} does not fit the network: {reason}") from None
     network.to(device).eval()
-    return RGBModel(network, config, payload.get("training", {}))
+    return RGBModel(network, config, payload.get("training", {}), classifier)

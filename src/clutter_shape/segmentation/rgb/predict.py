@@ -15,26 +15,36 @@ from clutter_shape.segmentation.rgb.data import network_input, view_image
 from clutter_shape.segmentation.rgb.detect import ViewMasks, detect
 from clutter_shape.segmentation.rgb.merge import merge_partitions, partitions, segmentation_from_partitions
 from clutter_shape.segmentation.rgb.model_io import load_rgb_model
+from clutter_shape.segmentation.rgb.naming import name_masks
 
 
 class RGBSegmenter:
     """``segment --method rgb`` with a model file (default: the shipped model)."""
 
-    def __init__(self, model: Path | None = None, device: str = "cpu", merge: MergeConfig | None = None):
+    def __init__(
+        self, model: Path | None = None, device: str = "cpu", merge: MergeConfig | None = None, naming: bool = True
+    ):
         self.model = load_rgb_model(model, device)
         self.device = device
         self.merge = merge or self.model.config.merge
+        self.naming = naming and self.model.classifier is not None
+        """Whether the mask classifier names the masks (the model has one, and ``naming``);
+        otherwise the detector's heatmap does, as in the paper."""
 
     def view_masks(self, scene: SceneData) -> list[ViewMasks]:
         """Instances of every view, masks at the views' full resolution."""
         config = self.model.config
         images = [view_image(view, config.network) for view in scene.views]
+        inputs = network_input(images, config.network).to(self.device)
         with torch.no_grad():
-            outputs = self.model.network(network_input(images, config.network).to(self.device))
-        return [
+            outputs = self.model.network(inputs)
+        found = [
             detect(outputs, k, config.detect, (view.camera.height, view.camera.width))
             for k, view in enumerate(scene.views)
         ]
+        if self.naming:
+            found = name_masks(self.model.classifier, inputs, images, found, config.naming.crop)
+        return found
 
     def segment(self, scene: SceneData, points: np.ndarray, masks: list[ViewMasks] | None = None) -> Segmentation:
         """Instances of the fused cloud ``points`` (n, 3) of ``scene``; ``masks`` reuses view masks."""
@@ -48,6 +58,6 @@ class RGBSegmenter:
     def with_merge(self, **changes: object) -> RGBSegmenter:
         """The same segmenter with other merging settings (for tuning h and the erosion)."""
         other = object.__new__(RGBSegmenter)
-        other.model, other.device = self.model, self.device
+        other.model, other.device, other.naming = self.model, self.device, self.naming
         other.merge = replace(self.merge, **changes)
         return other

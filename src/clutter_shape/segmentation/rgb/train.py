@@ -5,7 +5,6 @@ redone on every run since merging settings may change without retraining)."""
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -21,8 +20,9 @@ from clutter_shape.objects.categories import CATEGORY_NAMES
 from clutter_shape.segmentation.rgb.config import ImageTrainConfig, RGBSegConfig
 from clutter_shape.segmentation.rgb.data import ViewImage, load_view_images, network_input
 from clutter_shape.segmentation.rgb.detect import detect
-from clutter_shape.segmentation.rgb.merge import merge_partitions, partitions, segmentation_from_partitions
+from clutter_shape.segmentation.rgb.merge import merge_partitions_at, partitions, segmentation_from_partitions
 from clutter_shape.segmentation.rgb.model_io import save_rgb_model
+from clutter_shape.segmentation.rgb.naming import MaskClassifier, train_mask_classifier
 from clutter_shape.segmentation.rgb.network import ImageInstanceNet
 from clutter_shape.segmentation.rgb.predict import RGBSegmenter
 from clutter_shape.segmentation.rgb.targets import build_targets, losses
@@ -127,24 +127,32 @@ def tune_merging(segmenter: RGBSegmenter, sets: list[list[Path]], say) -> tuple[
             [partitions(sample.points, scene.views, masks, merge) for scene, sample, masks in group]
             for group in prepared
         ]
-        for across, threshold in itertools.product((False, True), THRESHOLDS):
-            per_set = [
-                _merged_ap(group, group_parts, threshold, across, merge)
+        for across in (False, True):
+            # every h from one merging pass per scene (``merge_partitions_at``)
+            merged = [
+                [
+                    merge_partitions_at(sample.points, scene_parts, list(THRESHOLDS), across, merge.chamfer_samples)
+                    for (_, sample, _), scene_parts in zip(group, group_parts, strict=True)
+                ]
                 for group, group_parts in zip(prepared, parts, strict=True)
             ]
-            rule = "any category" if across else "one category"
-            key = f"erosion {erosion}, {rule}, h {threshold:g}"
-            settings = {"erosion": erosion, "across_categories": across, "h": threshold}
-            results[key], scores[(erosion, across, threshold)] = tuning_row(f"{key} m^2", settings, per_set, say)
+            for t, threshold in enumerate(THRESHOLDS):
+                per_set = [
+                    _merged_ap(group, [scene_merged[t] for scene_merged in group_merged], merge)
+                    for group, group_merged in zip(prepared, merged, strict=True)
+                ]
+                rule = "any category" if across else "one category"
+                key = f"erosion {erosion}, {rule}, h {threshold:g}"
+                settings = {"erosion": erosion, "across_categories": across, "h": threshold}
+                results[key], scores[(erosion, across, threshold)] = tuning_row(f"{key} m^2", settings, per_set, say)
     erosion, across, threshold = max(scores, key=lambda chosen: scores[chosen])
     return {"erosion": erosion, "across_categories": across, "chamfer_threshold": threshold}, results
 
 
-def _merged_ap(group: list, group_parts: list, threshold: float, across: bool, merge):
-    """Point segmentation AP of one validation set merged with these settings."""
+def _merged_ap(group: list, group_merged: list, merge):
+    """Point segmentation AP of one validation set from each scene's merged partitions."""
     scenes = []
-    for (scene, sample, _), scene_parts in zip(group, group_parts, strict=True):
-        merged = merge_partitions(sample.points, scene_parts, threshold, across, merge.chamfer_samples)
+    for (scene, sample, _), merged in zip(group, group_merged, strict=True):
         prediction = segmentation_from_partitions(sample.points, merged, len(scene.views), merge)
         scenes.append(
             SceneInstances(
@@ -166,13 +174,17 @@ def train_rgb_segmentation(
     progress: bool = True,
     tune_also: list[Path] | tuple[Path, ...] = (),
     train_also: list[Path] | tuple[Path, ...] = (),
+    name_also: list[Path] | tuple[Path, ...] = (),
 ) -> dict:
     """Train on the views of ``dataset/train`` (2D mask AP of ``dataset/val`` after every
     epoch), tune the merging on the validation scenes (the mean over ``dataset/val`` and the
     val split of every ``tune_also`` dataset), write ``out``; checkpoints and resume as the
     training engine does them (docs/training.md). Each ``train_also`` dataset holds the same
     training scenes seen by another sensor; every training view is then drawn from one of
-    the renderings at random, so the network meets both sensors' depth."""
+    the renderings at random, so the network meets both sensors' depth. The mask classifier
+    trains on the training views and, with ``name_also``, on the views of the first
+    ``train.max_train_scenes`` scenes of each ``name_also`` dataset's train split as well
+    (more instances to name; the 2D network does not see them)."""
     train, config = train or ImageTrainConfig(), config or RGBSegConfig()
     run = Run.open(dataset, out, train, progress, tune_also)
     # Only what shapes the weights: merging and decoding settings may change without retraining.
@@ -187,16 +199,20 @@ def train_rgb_segmentation(
         f"reading the views of {len(run.train_dirs)} training scenes ({1 + len(renderings)} rendering(s)) and "
         f"{len(run.val_dirs)} validation scenes ..."
     )
+    naming_settings = asdict(config.naming)
+    name_dirs, named_also = run.more_scenes("--name-also", name_also, naming_settings, "name_also")
     hooks = _RGBHooks(
         train,
         config,
         *(load_view_images(d, config.network, progress) for d in (run.train_dirs, run.val_dirs)),
         [load_view_images(dirs, config.network, progress) for dirs in renderings],
+        [d for dirs in name_dirs for d in dirs],
     )
     result = fit(
         run,
         [
             Epochs("network", hooks, train.epochs, train.batch_size, train.learning_rate, train.weight_decay),
+            Once("mask classifier", hooks.train_classifier, hooks.restore_classifier, naming_settings),
             Once("merge tuning", hooks.tune),
         ],
     )
@@ -211,10 +227,12 @@ def train_rgb_segmentation(
         train_views=len(hooks.views),
         train_also=extra,
         merge_tuning=tuning,
+        name_also=named_also,
+        classifier_history=result.results["mask classifier"]["history"],
         **best,
         final_val=final,
     )
-    save_rgb_model(out, trained.network, config, training)
+    save_rgb_model(out, trained.network, config, training, hooks.classifier)
     return training
 
 
@@ -244,10 +262,14 @@ class _RGBHooks:
         views: list[ViewImage],
         val: list[ViewImage],
         renderings: list[list[ViewImage]] | None = None,
+        name_dirs: list[Path] | None = None,
     ):
         self.train, self.config, self.views, self.val_views = train, config, views, val
         self.renderings = [views, *(renderings or [])]
         """Every rendering of the training views, index-aligned (scene by scene, view by view)."""
+        self.name_dirs = name_dirs or []
+        """Scenes whose views the mask classifier trains on as well (read when it trains)."""
+        self.classifier: MaskClassifier | None = None
 
     def examples(self) -> int:
         return len(self.views)
@@ -274,9 +296,33 @@ class _RGBHooks:
             f"AP50 {100 * record['mask_AP50']:.1f}"
         )
 
+    def train_classifier(self, result: Fit) -> dict:
+        views = [list(renderings) for renderings in zip(*self.renderings, strict=True)]
+        if self.name_dirs:
+            result.run.say(f"reading the views of {len(self.name_dirs)} more scenes for the mask classifier ...")
+            views += [[view] for view in load_view_images(self.name_dirs, self.config.network, result.run.progress)]
+        result.run.say(f"training the mask classifier on the ground-truth masks of {len(views)} views ...")
+        self.classifier, history = train_mask_classifier(
+            views,
+            self.val_views,
+            self.config.network,
+            self.config.naming,
+            lambda view, rng: augment(view, rng, self.train),
+            self.train.device,
+            result.run.say,
+        )
+        return {"network": self.classifier.state_dict(), "history": history}
+
+    def restore_classifier(self, state: dict) -> None:
+        naming = self.config.naming
+        self.classifier = MaskClassifier(self.config.network.input_channels + 1, len(CATEGORY_NAMES), naming)
+        self.classifier.load_state_dict(state["network"])
+        self.classifier.to(self.train.device).eval()
+
     def tune(self, result: Fit) -> dict:
         run, trained = result.run, result.trained["network"]
-        save_rgb_model(run.out, trained.network, self.config, {"history": trained.history})  # for the segmenter
+        # for the segmenter
+        save_rgb_model(run.out, trained.network, self.config, {"history": trained.history}, self.classifier)
         run.say("tuning the mask erosion, the category rule and h of the merging on the validation scenes ...")
         best, tuning = tune_merging(RGBSegmenter(run.out, self.train.device), run.tune_dirs, run.say)
         return {"best": best, "tuning": tuning}
