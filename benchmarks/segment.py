@@ -1,10 +1,12 @@
 """Time and peak memory of `clutter-shape segment --method point|rgb` per scene.
 
-    python benchmarks/segment.py data/test_hard [--method point|rgb] [--model FILE] [--scenes 10] [--device cpu]
+    python benchmarks/segment.py data/test_hard [--method point|rgb|fused] [--model FILE] [--scenes 10] [--device cpu]
 
 Each scene is read from disk, fused (5 views, 4 mm voxels) and segmented exactly as the
 command does: point runs the network and groups; rgb runs the 2D network on the five views,
-projects the masks and merges the partitions. The first scene warms up and is not counted.
+projects the masks and merges the partitions; fused runs the point network on the cloud
+first (its time counts in "network") and needs ``--model``. The first scene warms up and is
+not counted.
 Targets (15-object scene, 2-core CPU): point <= 1.5 s and <= 3 GB (issue 3); rgb <= 1.5 s (issue 5).
 """
 
@@ -19,6 +21,7 @@ import numpy as np
 
 from clutter_shape.dataset.reader import load_scene, scene_dirs
 from clutter_shape.geometry.pointcloud import fuse_scene
+from clutter_shape.segmentation.fused.predict import FusedSegmenter
 from clutter_shape.segmentation.predict import PointSegmenter
 from clutter_shape.segmentation.rgb.predict import RGBSegmenter
 
@@ -26,13 +29,17 @@ from clutter_shape.segmentation.rgb.predict import RGBSegmenter
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("split", type=Path, help="split folder, e.g. data/test_hard")
-    parser.add_argument("--method", choices=("point", "rgb"), default="point")
+    parser.add_argument("--method", choices=("point", "rgb", "fused"), default="point")
     parser.add_argument("--model", type=Path, help="default: the shipped model of the method")
     parser.add_argument("--scenes", type=int, default=10)
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args()
 
     rgb = RGBSegmenter(args.model, args.device) if args.method == "rgb" else None
+    if args.method == "fused":
+        if args.model is None:
+            raise SystemExit("--method fused needs --model (no fused model ships yet)")
+        rgb = FusedSegmenter(args.model, args.device)
     point = PointSegmenter(args.model, args.device) if args.method == "point" else None
     dirs = scene_dirs(args.split)[: args.scenes + 1]
     if len(dirs) < 2:
@@ -48,7 +55,7 @@ def main() -> None:
             networked = time.perf_counter()
             scores = point.instances(cloud.points, outputs).score
         else:
-            masks = rgb.view_masks(scene)
+            masks = rgb.view_masks(scene, cloud)
             networked = time.perf_counter()
             scores = rgb.segment(scene, cloud.points, masks).instance_score
         done = time.perf_counter()

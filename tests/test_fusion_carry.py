@@ -6,27 +6,22 @@ import torch
 
 from clutter_shape.dataset.reader import load_scene
 from clutter_shape.geometry.pointcloud import fuse_scene
-from clutter_shape.segmentation.fused.carry import PointsInViews, feature_cells
+from clutter_shape.segmentation.fused.carry import feature_cells, point_context, pool_point_features
 
 CELLS = (30, 40)
 
 
-def test_a_cell_holds_the_mean_feature_of_its_points_and_the_empty_feature_otherwise():
-    carrier = PointsInViews(2)
-    with torch.no_grad():
-        carrier.empty.copy_(torch.tensor([-1.0, -2.0]))
+def test_a_cell_holds_the_mean_feature_of_its_points_and_a_flag_that_it_holds_any():
     features = torch.tensor([[1.0, 0.0], [3.0, 4.0], [5.0, 6.0]])
     cells = torch.tensor([[0, 0, 1], [-1, 1, -1]])  # view 0: points 0, 1 in cell 0, point 2 in cell 1
-    maps = carrier(features, cells, (1, 2))
-    assert maps.shape == (2, 2, 1, 2)
-    assert torch.equal(maps[0, :, 0, 0], torch.tensor([2.0, 2.0]))
-    assert torch.equal(maps[0, :, 0, 1], torch.tensor([5.0, 6.0]))
-    assert torch.equal(maps[1, :, 0, 0], torch.tensor([-1.0, -2.0]))
-    assert torch.equal(maps[1, :, 0, 1], torch.tensor([3.0, 4.0]))
-    maps.sum().backward()  # the empty feature is learned
-    assert torch.equal(carrier.empty.grad, torch.tensor([1.0, 1.0]))
+    maps = pool_point_features(features, cells, (1, 2))
+    assert maps.shape == (2, 3, 1, 2)
+    assert torch.equal(maps[0, :, 0, 0], torch.tensor([2.0, 2.0, 1.0]))
+    assert torch.equal(maps[0, :, 0, 1], torch.tensor([5.0, 6.0, 1.0]))
+    assert torch.equal(maps[1, :, 0, 0], torch.tensor([0.0, 0.0, 0.0]))  # no point: empty
+    assert torch.equal(maps[1, :, 0, 1], torch.tensor([3.0, 4.0, 1.0]))
     with pytest.raises(ValueError, match="point features for"):
-        carrier(features[:2], cells, (1, 2))
+        pool_point_features(features[:2], cells, (1, 2))
 
 
 def test_points_carried_into_a_real_scene_land_on_their_own_objects(ten_object_scene):
@@ -42,7 +37,10 @@ def test_points_carried_into_a_real_scene_land_on_their_own_objects(ten_object_s
     instances = int(cloud.labels.max()) + 1
     onehot = torch.zeros((len(cloud), instances + 1))
     onehot[torch.arange(len(cloud)), torch.from_numpy(cloud.labels.astype(np.int64)) + 1] = 1.0
-    maps = PointsInViews(instances + 1)(onehot, torch.from_numpy(cells), CELLS).detach().numpy()
+    maps = point_context(cloud.points, onehot.numpy(), scene.views, CELLS).astype(np.float32)
+    assert maps.shape == (len(scene.views), instances + 2, *CELLS)
+    assert np.array_equal(maps[:, -1] > 0, np.stack([np.isin(np.arange(1200), c).reshape(CELLS) for c in cells]))
+    maps = maps[:, :-1]
     agree, total = 0, 0
     for k, view in enumerate(scene.views):
         blocks = view.labels.reshape(CELLS[0], 16, CELLS[1], 16).transpose(0, 2, 1, 3).reshape(*CELLS, 256)

@@ -264,7 +264,7 @@ def test_training_draws_views_from_another_rendering_of_the_same_scenes(capsys, 
     assert code == 2 and len(err) == 1 and "holds another scene" in err[0] and not out.exists()
     code = main([*args, "--train-also", str(ideal)])
     err = capsys.readouterr().err.strip().splitlines()
-    assert code == 2 and len(err) == 1 and "--method rgb only" in err[0]
+    assert code == 2 and len(err) == 1 and "--method rgb or fused only" in err[0]
 
 
 def test_hue_rotation_keeps_grey_and_brightness_and_turns_colours():
@@ -306,7 +306,7 @@ def test_instance_recolour_option_is_checked(capsys, tiny_dataset, tmp_path):
     for extra, message in (
         (["--method", "rgb", "--instance-recolour", "1.5"], "share from 0 to 1"),
         (["--method", "rgb", "--instance-recolour", "nan"], "share from 0 to 1"),
-        (["--instance-recolour", "0.5"], "--method rgb only"),
+        (["--instance-recolour", "0.5"], "--method rgb or fused only"),
     ):
         code = main([*args, *extra])
         err = capsys.readouterr().err.strip().splitlines()

@@ -26,12 +26,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("scene", type=Path, help="scene folder, or a split folder of scenes")
     parser.add_argument(
         "--method",
-        choices=("point", "rgb"),
+        choices=("point", "rgb", "fused"),
         required=True,
-        help="point: the point-cloud network; rgb: per-view 2D masks projected and merged",
+        help="point: the point-cloud network; rgb: per-view 2D masks projected and merged; fused: the same with "
+        "the point network's features and a learned pixel affinity fused into the 2D network (the paper's method; "
+        "needs --model, a model of train segmentation --method fused)",
     )
     parser.add_argument("--out", type=Path, required=True, help="prediction folder")
     parser.add_argument("--model", type=Path, help="model file (default: the shipped model of the method)")
+    parser.add_argument(
+        "--point-model",
+        type=Path,
+        help="fused: the point model whose per-point features the fused model takes (default: the shipped one, "
+        "which the fused model must have been trained with)",
+    )
     parser.add_argument("--device", default="cpu")
     parser.add_argument(
         "--merge-categories",
@@ -86,11 +94,23 @@ def _segmenter(
 ) -> Callable[[SceneData, FusedCloud, Path], Segmentation]:
     """The method's segmentation of a scene and its fused cloud; an image method also writes
     its per-view masks into the prediction folder. ``scales``: ``--scales``, parsed."""
-    if args.method == "rgb":
+    if args.method in ("rgb", "fused"):
         from clutter_shape.segmentation.rgb.detect import mask_set
         from clutter_shape.segmentation.rgb.predict import RGBSegmenter
 
-        rgb = RGBSegmenter(args.model, args.device, naming=args.naming != "detector")
+        if args.method == "fused":
+            from clutter_shape.segmentation.fused.predict import FusedSegmenter
+
+            if args.model is None:
+                raise ClutterShapeError(
+                    "--method fused needs --model: no fused model ships yet (train one with clutter-shape train "
+                    "segmentation DATASET --method fused --out MODEL)"
+                )
+            rgb = FusedSegmenter(
+                args.model, args.device, naming=args.naming != "detector", point_model=args.point_model
+            )
+        else:
+            rgb = RGBSegmenter(args.model, args.device, naming=args.naming != "detector")
         if args.naming == "classifier" and not rgb.naming:
             raise ClutterShapeError(
                 f"--naming classifier: the model {args.model or 'shipped'} has no mask classifier (train one with "
@@ -100,7 +120,7 @@ def _segmenter(
             rgb = rgb.with_merge(across_categories=args.merge_categories == "any")
 
         def segment_rgb(scene: SceneData, cloud: FusedCloud, pred_dir: Path) -> Segmentation:
-            masks = rgb.view_masks(scene)
+            masks = rgb.view_masks(scene, cloud)
             segmentation = rgb.segment(scene, cloud.points, masks)
             save_view_masks(pred_dir, mask_set(masks))
             return segmentation
@@ -121,8 +141,10 @@ def _segmenter(
 
 def run(args: argparse.Namespace) -> int:
     for given, flag in ((args.merge_categories, "--merge-categories"), (args.naming, "--naming")):
-        if given is not None and args.method != "rgb":
-            raise ClutterShapeError(f"{flag} belongs to --method rgb")
+        if given is not None and args.method == "point":
+            raise ClutterShapeError(f"{flag} belongs to --method rgb or fused")
+    if args.point_model is not None and args.method != "fused":
+        raise ClutterShapeError("--point-model belongs to --method fused")
     point_options = (
         (args.semantic_weight, "--semantic-weight"),
         (args.scales, "--scales"),

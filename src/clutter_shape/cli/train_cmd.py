@@ -9,6 +9,7 @@ from typing import TypeVar
 
 from clutter_shape.errors import ClutterShapeError
 from clutter_shape.segmentation.config import TrainConfig
+from clutter_shape.segmentation.fused.config import CONTEXTS, FusionConfig
 from clutter_shape.segmentation.rgb.config import ImageTrainConfig
 from clutter_shape.shape.config import ShapeTrainConfig
 
@@ -26,7 +27,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("task", choices=("segmentation", "shape"), help="what to train")
     parser.add_argument("dataset", type=Path, help="dataset folder with train and val splits")
     parser.add_argument(
-        "--method", choices=("point", "rgb"), default="point", help="segmentation method (default point)"
+        "--method",
+        choices=("point", "rgb", "fused"),
+        default="point",
+        help="segmentation method (default point); fused starts from an RGB model (--start-from) and takes the "
+        "point features of a point model (--point-model)",
     )
     parser.add_argument("--out", type=Path, required=True, help="model file to write (.pt)")
     configs = (TrainConfig(), ImageTrainConfig(), ShapeTrainConfig())
@@ -95,6 +100,31 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="segmentation, point: train the backbone eagerly instead of through torch.compile (slower; the "
         "same computation to rounding)",
     )
+    parser.add_argument(
+        "--start-from",
+        type=Path,
+        metavar="RGB_MODEL",
+        help="segmentation, fused: the RGB model whose 2D network the fused one starts from (default: the shipped one)",
+    )
+    parser.add_argument(
+        "--point-model",
+        type=Path,
+        help="segmentation, fused: the point model whose per-point features are carried into the views "
+        "(default: the shipped one)",
+    )
+    parser.add_argument(
+        "--fusion-context",
+        choices=CONTEXTS,
+        help="segmentation, fused: learn the affinity from the 2D and point features (points, the default) or from "
+        "the 2D features alone (image: Context Prior without points, an ablation)",
+    )
+    parser.add_argument(
+        "--affinity-lambda",
+        type=float,
+        metavar="LAMBDA",
+        help=f"segmentation, fused: the paper's lambda in L_seg = L_ce - lambda (L_p + L_r + L_s) (default "
+        f"{FusionConfig().lam:g}; 0 keeps the cross-entropy alone)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.set_defaults(run=run)
 
@@ -137,12 +167,27 @@ def run(args: argparse.Namespace) -> int:
         for other in others:
             if not other.is_dir():
                 raise ClutterShapeError(f"{option}: dataset folder not found: {other}")
+    image = args.task == "segmentation" and args.method in ("rgb", "fused")
     for option, others in (("--train-also", args.train_also), ("--name-also", args.name_also)):
-        if others and (args.task, args.method) != ("segmentation", "rgb"):
-            raise ClutterShapeError(f"{option} applies to segmentation with --method rgb only")
+        if others and not image:
+            raise ClutterShapeError(f"{option} applies to segmentation with --method rgb or fused only")
+    fused_options = (
+        (args.start_from, "--start-from"),
+        (args.point_model, "--point-model"),
+        (args.fusion_context, "--fusion-context"),
+        (args.affinity_lambda, "--affinity-lambda"),
+    )
+    for given, option in fused_options:
+        if given is not None and (args.task, args.method) != ("segmentation", "fused"):
+            raise ClutterShapeError(f"{option} applies to segmentation with --method fused only")
+    for given, option in ((args.start_from, "--start-from"), (args.point_model, "--point-model")):
+        if given is not None and not given.is_file():
+            raise ClutterShapeError(f"{option}: model file not found: {given}")
+    if args.affinity_lambda is not None and not 0.0 <= args.affinity_lambda < float("inf"):
+        raise ClutterShapeError(f"--affinity-lambda must be 0 or more, got {args.affinity_lambda}")
     if args.instance_recolour is not None:
-        if (args.task, args.method) != ("segmentation", "rgb"):
-            raise ClutterShapeError("--instance-recolour applies to segmentation with --method rgb only")
+        if not image:
+            raise ClutterShapeError("--instance-recolour applies to segmentation with --method rgb or fused only")
         if not 0.0 <= args.instance_recolour <= 1.0:  # also refuses nan
             raise ClutterShapeError(f"--instance-recolour must be a share from 0 to 1, got {args.instance_recolour}")
     for option, given in (("--refine-also", bool(args.refine_also)), ("--no-compile", args.compile is not None)):
@@ -152,7 +197,7 @@ def run(args: argparse.Namespace) -> int:
         if args.tune_also:
             raise ClutterShapeError("--tune-also applies to segmentation only (shape has nothing to tune)")
         return _train_shape(args)
-    if args.method == "rgb":
+    if args.method in ("rgb", "fused"):
         return _train_rgb(args)
     from clutter_shape.segmentation.train import grouping_name, train_point_segmentation
 
@@ -185,12 +230,29 @@ def _train_shape(args: argparse.Namespace) -> int:
 
 
 def _train_rgb(args: argparse.Namespace) -> int:
+    from clutter_shape.segmentation.rgb.config import FUSED_TRAIN, RGBSegConfig
     from clutter_shape.segmentation.rgb.train import train_rgb_segmentation
 
-    config = _with_options(ImageTrainConfig(), args)
-    options = _trainer_options(args)
+    fused = args.method == "fused"
+    config = _with_options(FUSED_TRAIN if fused else ImageTrainConfig(), args)
+    segmentation = RGBSegConfig()
+    if fused:
+        fusion = FusionConfig()
+        if args.fusion_context is not None:
+            fusion = replace(fusion, context=args.fusion_context)
+        if args.affinity_lambda is not None:
+            fusion = replace(fusion, lam=args.affinity_lambda)
+        segmentation = replace(segmentation, fusion=fusion)
     training = train_rgb_segmentation(
-        args.dataset, args.out, config, train_also=args.train_also, name_also=args.name_also, **options
+        args.dataset,
+        args.out,
+        config,
+        segmentation,
+        train_also=args.train_also,
+        name_also=args.name_also,
+        start_from=args.start_from,
+        point_model=args.point_model,
+        **_trainer_options(args),
     )
     final = training["final_val"]
     after = training["resumed_after_epoch"]

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch.nn import functional as F
 
@@ -37,6 +38,13 @@ def ideal_affinity(labels: torch.Tensor) -> torch.Tensor:
     if labels.dim() != 2:
         raise ValueError(f"labels must be (views, pixels), got shape {tuple(labels.shape)}")
     return (labels[:, :, None] == labels[:, None, :]).to(torch.float32)
+
+
+def cell_labels(labels: list[np.ndarray], stride: int) -> np.ndarray:
+    """(K, N) int64 instance label of each feature cell of K label images (h, w): the label of
+    the cell's centre pixel, ``stride`` pixels a cell."""
+    centre = stride // 2
+    return np.stack([np.asarray(lab)[centre::stride, centre::stride].reshape(-1) for lab in labels]).astype(np.int64)
 
 
 @dataclass(frozen=True)

@@ -11,11 +11,14 @@ learned empty feature, so the network can tell "no geometry here" from a real fe
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import torch
-from torch import nn
+from tqdm import tqdm
 
-from clutter_shape.dataset.reader import ViewData
+from clutter_shape.dataset.reader import ViewData, load_scene
+from clutter_shape.geometry.pointcloud import fuse_scene
 from clutter_shape.geometry.projection import ProjectionConfig, project_to_view
 
 
@@ -48,25 +51,52 @@ def feature_cells(
     return out
 
 
-class PointsInViews(nn.Module):
-    """Per-point features (n, D) and their cells in K views (``feature_cells``) -> (K, D, h, w)
-    feature maps: the mean feature of each cell's points, the learned ``empty`` feature
-    where a cell has none."""
+def pool_point_features(features: torch.Tensor, cells: torch.Tensor, shape: tuple[int, int]) -> torch.Tensor:
+    """Per-point features (n, D) and their cells in K views (``feature_cells``) -> (K, D + 1,
+    h, w): the mean feature of each cell's points, then a channel that is 1 where the cell
+    holds a point and 0 where none falls (there the features are 0, and the fused network
+    puts its learned empty feature, ``network.FusedContext``)."""
+    views, n = cells.shape
+    if features.shape[0] != n:
+        raise ValueError(f"{features.shape[0]} point features for {n} points")
+    height, width = shape
+    per_view = height * width
+    view, point = torch.nonzero(cells >= 0, as_tuple=True)
+    slot = view * per_view + cells[view, point]
+    sums = features.new_zeros((views * per_view, features.shape[1])).index_add_(0, slot, features[point])
+    counts = features.new_zeros(views * per_view).index_add_(0, slot, features.new_ones(len(slot)))
+    pooled = torch.cat([sums / counts.clamp_min(1.0)[:, None], (counts > 0).to(features.dtype)[:, None]], dim=1)
+    return pooled.reshape(views, height, width, -1).permute(0, 3, 1, 2)
 
-    def __init__(self, channels: int):
-        super().__init__()
-        self.empty = nn.Parameter(torch.zeros(channels))
 
-    def forward(self, features: torch.Tensor, cells: torch.Tensor, shape: tuple[int, int]) -> torch.Tensor:
-        views, n = cells.shape
-        if features.shape[0] != n:
-            raise ValueError(f"{features.shape[0]} point features for {n} points")
-        height, width = shape
-        per_view = height * width
-        view, point = torch.nonzero(cells >= 0, as_tuple=True)
-        slot = view * per_view + cells[view, point]
-        sums = features.new_zeros((views * per_view, features.shape[1])).index_add_(0, slot, features[point])
-        counts = features.new_zeros(views * per_view).index_add_(0, slot, features.new_ones(len(slot)))
-        mean = sums / counts.clamp_min(1.0)[:, None]
-        filled = torch.where((counts > 0)[:, None], mean, self.empty.to(features.dtype)[None])
-        return filled.reshape(views, height, width, -1).permute(0, 3, 1, 2)
+def point_context(
+    points_world: np.ndarray,
+    embedding: np.ndarray,
+    views: list[ViewData],
+    cells: tuple[int, int],
+    config: ProjectionConfig | None = None,
+) -> np.ndarray:
+    """(K, D + 1, h, w) float16: the point network's ``embedding`` (n, D) of the fused cloud
+    ``points_world`` pooled into every view's feature cells (``pool_point_features``), as
+    the fused network's context input takes it (and ``ViewImage.context`` stores it)."""
+    found = torch.from_numpy(feature_cells(points_world, views, cells, config))
+    pooled = pool_point_features(torch.from_numpy(np.asarray(embedding, dtype=np.float32)), found, cells)
+    return pooled.numpy().astype(np.float16)
+
+
+def scene_contexts(
+    scene_dirs: list[Path], point_model: Path | None, cells: tuple[int, int], device: str, progress: bool
+) -> list[np.ndarray]:
+    """``point_context`` of every view of every scene, view by view in scene order (as
+    ``rgb.data.load_view_images`` lists the views): each scene fused once, the point
+    network (``point_model``, default the shipped one) run once on its cloud."""
+    from clutter_shape.segmentation.predict import PointSegmenter
+
+    segmenter = PointSegmenter(point_model, device)
+    out = []
+    for scene_dir in tqdm(scene_dirs, desc="point features", unit="scene", disable=not progress):
+        scene = load_scene(scene_dir)
+        cloud = fuse_scene(scene, with_labels=False)
+        embedding = segmenter.outputs(cloud.points, cloud.colors).embedding
+        out.extend(point_context(cloud.points, embedding, scene.views, cells))
+    return out

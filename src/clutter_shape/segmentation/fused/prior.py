@@ -2,7 +2,7 @@
 and the intra- and inter-object context it gathers.
 
 After Context Prior (Yu et al., CVPR 2020): the features X (here the 2D network's stride-8
-map with the point features carried into the view, ``carry.PointsInViews``) go through an
+map with the point features carried into the view, ``carry.pool_point_features``) go through an
 aggregation module (a fully separable k x 1 then 1 x k convolution, a wide receptive field
 at little cost), then a 1 x 1 convolution with N = h * w output channels gives each cell's
 row of the prior map: A (N x N) = sigmoid of it, so a_ij says how likely cells i and j show

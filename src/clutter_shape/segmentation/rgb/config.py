@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, fields
 
+from clutter_shape.segmentation.fused.config import FusionConfig
+
 
 @dataclass(frozen=True)
 class ImageNetConfig:
@@ -146,6 +148,8 @@ class RGBSegConfig:
     detect: DetectConfig = field(default_factory=DetectConfig)
     merge: MergeConfig = field(default_factory=MergeConfig)
     naming: NamingConfig = field(default_factory=NamingConfig)
+    fusion: FusionConfig | None = None
+    """The affinity fusion's context layer (``segment --method fused``); None for the RGB branch."""
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -163,4 +167,11 @@ class RGBSegConfig:
             detect=build(DetectConfig, data.get("detect", {})),  # type: ignore[arg-type]
             merge=build(MergeConfig, data.get("merge", {})),  # type: ignore[arg-type]
             naming=build(NamingConfig, data.get("naming", {})),  # type: ignore[arg-type]
+            fusion=build(FusionConfig, data["fusion"]) if data.get("fusion") else None,  # type: ignore[arg-type]
         )
+
+
+FUSED_TRAIN = ImageTrainConfig(epochs=6, learning_rate=1e-3)
+"""Training of the fused network (``train segmentation --method fused``): it starts from a
+trained RGB network and its context layer starts as the identity, so it is fine-tuned, with
+fewer epochs and a lower peak learning rate than the RGB network trained from scratch."""

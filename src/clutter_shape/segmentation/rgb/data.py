@@ -34,6 +34,9 @@ class ViewImage:
     """(h, w) int16 scene instance per pixel, -1 = none (training only)."""
     categories: dict[int, int] | None = None
     """Category id of each scene instance (training only)."""
+    context: np.ndarray | None = None
+    """(D + 1, h / 8, w / 8) float16 point features carried into the view with their
+    occupancy channel (``fused.carry.point_context``): the fused network's context input."""
 
 
 def resize_view(view: ViewData, config: ImageNetConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -120,3 +123,11 @@ def network_input(views: list[ViewImage], config: ImageNetConfig) -> torch.Tenso
         smoothed = smooth_depth(depth, config.normal_window, config.normal_depth_tolerance)
         channels.append(depth_normals(smoothed, torch.tensor([v.focal for v in views], dtype=torch.float32)))
     return torch.cat(channels, dim=1)
+
+
+def context_input(views: list[ViewImage]) -> torch.Tensor | None:
+    """(B, D + 1, h / 8, w / 8) float32 context input of the fused network, or None where the
+    views carry none (the RGB branch)."""
+    if views[0].context is None:
+        return None
+    return torch.from_numpy(np.stack([v.context for v in views]).astype(np.float32))

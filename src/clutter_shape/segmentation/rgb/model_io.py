@@ -19,6 +19,15 @@ SHIPPED_RGB_MODEL = Path(__file__).parent.parent / "data" / "rgb_segmentation.pt
 """The model ``segment --method rgb`` uses by default (made by ``train segmentation --method rgb``)."""
 
 
+def build_network(config: RGBSegConfig, num_categories: int) -> ImageInstanceNet:
+    """The 2D network of an RGB model, or the fused network where ``config.fusion`` is set."""
+    if config.fusion is None:
+        return ImageInstanceNet(config.network, num_categories)
+    from clutter_shape.segmentation.fused.network import FusedImageNet
+
+    return FusedImageNet(config.network, num_categories, config.fusion)
+
+
 @dataclass(frozen=True, eq=False)
 class RGBModel:
     network: ImageInstanceNet
@@ -37,7 +46,7 @@ def save_rgb_model(
 ) -> None:
     payload = {
         "format": FORMAT,
-        "method": "rgb",
+        "method": "rgb" if config.fusion is None else "fused",
         "config": config.to_json(),
         "categories": list(CATEGORY_NAMES),
         "state_dict": cpu_state(network),
@@ -60,7 +69,7 @@ def load_rgb_model(path: Path | None = None, device: str = "cpu") -> RGBModel:
     categories = payload["categories"]
     try:
         config = RGBSegConfig.from_json(payload["config"])
-        network = ImageInstanceNet(config.network, len(categories))
+        network = build_network(config, len(categories))
         network.load_state_dict(payload["state_dict"])
         classifier = None
         if "classifier_state_dict" in payload:

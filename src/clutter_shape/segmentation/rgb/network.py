@@ -39,11 +39,14 @@ class Residual(nn.Module):
 
 class ContextSlot(nn.Module):
     """Where context features join the finest FPN level before the prototype head. The
-    identity by default; the affinity fusion replaces it with a module that takes the
-    feature map and an optional context input (e.g. the point cloud's pixel affinity)."""
+    identity by default; the affinity fusion (``segmentation.fused.network``) puts a module
+    here that takes the feature map and a context input (the point features carried into the
+    view) and returns the fused map with extra outputs (its affinity logits)."""
 
-    def forward(self, features: torch.Tensor, context: torch.Tensor | None = None) -> torch.Tensor:
-        return features
+    def forward(
+        self, features: torch.Tensor, context: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        return features, {}
 
 
 class ImageInstanceNet(nn.Module):
@@ -92,7 +95,7 @@ class ImageInstanceNet(nn.Module):
         for level in (1, 0):  # top-down to stride 8
             lateral = self.lateral[level](features[level + 2])
             top = lateral + F.interpolate(top, size=lateral.shape[-2:], mode="nearest")
-        p3 = self.context(self.smooth(top), context)
+        p3, extra = self.context(self.smooth(top), context)
         proto = self.proto_body(p3)
         proto = F.interpolate(proto, size=features[0].shape[-2:], mode="bilinear", align_corners=False)
         proto = self.proto_out(proto + self.proto_skip(features[0]))
@@ -102,6 +105,7 @@ class ImageInstanceNet(nn.Module):
             "heatmap": self.heatmap(head),
             "box": self.box(head),
             "coefficients": torch.tanh(self.coefficients(head)),
+            **extra,
         }
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from dataclasses import replace
 from pathlib import Path
 
@@ -10,6 +11,7 @@ import torch
 
 from clutter_shape.dataset.predictions import Segmentation
 from clutter_shape.dataset.reader import SceneData
+from clutter_shape.geometry.pointcloud import FusedCloud
 from clutter_shape.segmentation.rgb.config import MergeConfig
 from clutter_shape.segmentation.rgb.data import network_input, view_image
 from clutter_shape.segmentation.rgb.detect import ViewMasks, detect
@@ -31,13 +33,20 @@ class RGBSegmenter:
         """Whether the mask classifier names the masks (the model has one, and ``naming``);
         otherwise the detector's heatmap does, as in the paper."""
 
-    def view_masks(self, scene: SceneData) -> list[ViewMasks]:
-        """Instances of every view, masks at the views' full resolution."""
+    def context(self, scene: SceneData, cloud: FusedCloud | None) -> torch.Tensor | None:
+        """The network's context input for the views of ``scene``: none for the RGB branch
+        (``fused.predict.FusedSegmenter`` carries the point features into the views)."""
+        return None
+
+    def view_masks(self, scene: SceneData, cloud: FusedCloud | None = None) -> list[ViewMasks]:
+        """Instances of every view, masks at the views' full resolution. ``cloud``, the
+        scene's fused cloud, spares the fused method fusing it again."""
         config = self.model.config
         images = [view_image(view, config.network) for view in scene.views]
         inputs = network_input(images, config.network).to(self.device)
+        context = self.context(scene, cloud)
         with torch.no_grad():
-            outputs = self.model.network(inputs)
+            outputs = self.model.network(inputs, None if context is None else context.to(self.device))
         found = [
             detect(outputs, k, config.detect, (view.camera.height, view.camera.width))
             for k, view in enumerate(scene.views)
@@ -57,7 +66,6 @@ class RGBSegmenter:
 
     def with_merge(self, **changes: object) -> RGBSegmenter:
         """The same segmenter with other merging settings (for tuning h and the erosion)."""
-        other = object.__new__(RGBSegmenter)
-        other.model, other.device, other.naming = self.model, self.device, self.naming
+        other = copy.copy(self)
         other.merge = replace(self.merge, **changes)
         return other

@@ -18,10 +18,10 @@ from clutter_shape.evaluation.mask_ap import view_instances
 from clutter_shape.evaluation.segmentation_ap import SceneInstances, SegmentationAPConfig, segmentation_ap
 from clutter_shape.objects.categories import CATEGORY_NAMES
 from clutter_shape.segmentation.rgb.config import ImageTrainConfig, RGBSegConfig
-from clutter_shape.segmentation.rgb.data import ViewImage, load_view_images, network_input
+from clutter_shape.segmentation.rgb.data import ViewImage, context_input, load_view_images, network_input
 from clutter_shape.segmentation.rgb.detect import detect
 from clutter_shape.segmentation.rgb.merge import merge_partitions_at, partitions, segmentation_from_partitions
-from clutter_shape.segmentation.rgb.model_io import save_rgb_model
+from clutter_shape.segmentation.rgb.model_io import build_network, load_rgb_model, save_rgb_model
 from clutter_shape.segmentation.rgb.naming import MaskClassifier, train_mask_classifier
 from clutter_shape.segmentation.rgb.network import ImageInstanceNet
 from clutter_shape.segmentation.rgb.predict import RGBSegmenter
@@ -75,9 +75,10 @@ def augment(view: ViewImage, rng: np.random.Generator, train: ImageTrainConfig) 
     """Horizontal flip, colour jitter, and for shares of the views a random look per instance,
     a random hue rotation or grey (labels follow the flip; the three shares are drawn apart,
     so a recoloured view may be turned or greyed too)."""
-    rgb, depth, labels = view.rgb, view.depth, view.labels
+    rgb, depth, labels, context = view.rgb, view.depth, view.labels, view.context
     if rng.random() < 0.5:
         rgb, depth, labels = rgb[:, ::-1], depth[:, ::-1], labels[:, ::-1]
+        context = None if context is None else context[..., ::-1]
     colour = rgb.astype(np.float32)
     if train.instance_recolour > 0 and rng.random() < train.instance_recolour:
         colour = recolour_instances(colour, labels, rng)
@@ -92,6 +93,7 @@ def augment(view: ViewImage, rng: np.random.Generator, train: ImageTrainConfig) 
         view.focal,
         np.ascontiguousarray(labels),
         view.categories,
+        None if context is None else np.ascontiguousarray(context),
     )
 
 
@@ -103,7 +105,10 @@ def mask_ap(
     with torch.no_grad():
         for start in range(0, len(views), 8):
             chunk = views[start : start + 8]
-            outputs = network(network_input(chunk, config.network).to(device))
+            context = context_input(chunk)
+            outputs = network(
+                network_input(chunk, config.network).to(device), None if context is None else context.to(device)
+            )
             for i, view in enumerate(chunk):
                 found = detect(outputs, i, config.detect, view.labels.shape)
                 scenes.append(view_instances(found.labels, found.category, found.score, view.labels, view.categories))
@@ -175,6 +180,8 @@ def train_rgb_segmentation(
     tune_also: list[Path] | tuple[Path, ...] = (),
     train_also: list[Path] | tuple[Path, ...] = (),
     name_also: list[Path] | tuple[Path, ...] = (),
+    start_from: Path | None = None,
+    point_model: Path | None = None,
 ) -> dict:
     """Train on the views of ``dataset/train`` (2D mask AP of ``dataset/val`` after every
     epoch), tune the merging on the validation scenes (the mean over ``dataset/val`` and the
@@ -184,7 +191,12 @@ def train_rgb_segmentation(
     the renderings at random, so the network meets both sensors' depth. The mask classifier
     trains on the training views and, with ``name_also``, on the views of the first
     ``train.max_train_scenes`` scenes of each ``name_also`` dataset's train split as well
-    (more instances to name; the 2D network does not see them)."""
+    (more instances to name; the 2D network does not see them).
+
+    With ``config.fusion`` it trains the fused network (``segment --method fused``): the 2D
+    network's weights start from the RGB model ``start_from`` (default: the shipped one), the
+    point features of every view come from ``point_model`` (default: the shipped point
+    model), and the affinity's L_seg joins the losses (docs/fusion.md)."""
     train, config = train or ImageTrainConfig(), config or RGBSegConfig()
     run = Run.open(dataset, out, train, progress, tune_also)
     # Only what shapes the weights: merging and decoding settings may change without retraining.
@@ -201,12 +213,16 @@ def train_rgb_segmentation(
     )
     naming_settings = asdict(config.naming)
     name_dirs, named_also = run.more_scenes("--name-also", name_also, naming_settings, "name_also")
+    start = _fusion_start(run, config, start_from, point_model, bool(named_also))
+    views, val_views = (load_view_images(d, config.network, progress) for d in (run.train_dirs, run.val_dirs))
+    others = [load_view_images(dirs, config.network, progress) for dirs in renderings]
+    if config.fusion is not None and config.fusion.context == "points":
+        run.say("running the point network on every scene for the point features of its views ...")
+        views = _with_contexts(views, run.train_dirs, point_model, config, run)
+        val_views = _with_contexts(val_views, run.val_dirs, point_model, config, run)
+        others = [_with_contexts(v, d, point_model, config, run) for v, d in zip(others, renderings, strict=True)]
     hooks = _RGBHooks(
-        train,
-        config,
-        *(load_view_images(d, config.network, progress) for d in (run.train_dirs, run.val_dirs)),
-        [load_view_images(dirs, config.network, progress) for dirs in renderings],
-        [d for dirs in name_dirs for d in dirs],
+        train, config, views, val_views, others, [d for dirs in name_dirs for d in dirs], start, point_model
     )
     result = fit(
         run,
@@ -229,6 +245,7 @@ def train_rgb_segmentation(
         merge_tuning=tuning,
         name_also=named_also,
         classifier_history=result.results["mask classifier"]["history"],
+        **({"fusion_start": run.settings["fusion_start"]} if config.fusion is not None else {}),
         **best,
         final_val=final,
     )
@@ -252,6 +269,55 @@ def same_scenes(other: Path, train_dirs: list[Path]) -> list[Path]:
     return dirs
 
 
+def _fusion_start(
+    run: Run, config: RGBSegConfig, start_from: Path | None, point_model: Path | None, name_also: bool
+) -> dict | None:
+    """What the fused network starts from: the RGB model ``start_from``'s network weights,
+    and its mask classifier where it has one for these naming settings and no ``--name-also``
+    asks for more views (the classifier learns from ground-truth masks alone, so the start
+    model's is what this run would train). Puts the settings that make a checkpoint the same
+    run into ``run.settings``: the fusion settings, and which RGB and point model files (by
+    SHA-256) it starts from and takes point features from."""
+    if config.fusion is None:
+        if start_from is not None or point_model is not None:
+            raise ClutterShapeError("--start-from and --point-model apply to --method fused only")
+        return None
+    from clutter_shape.objects.library import file_sha256
+    from clutter_shape.segmentation.model_io import SHIPPED_POINT_MODEL
+    from clutter_shape.segmentation.rgb.model_io import SHIPPED_RGB_MODEL
+
+    rgb = load_rgb_model(start_from)
+    if rgb.config.fusion is not None or rgb.config.network != config.network:
+        raise ClutterShapeError(f"--start-from {start_from}: not an RGB model with this network's settings")
+    run.settings["fusion"] = asdict(config.fusion)
+    run.settings["fusion_start"] = {
+        "rgb_model": str(start_from or "shipped"),
+        "rgb_model_sha256": file_sha256(Path(start_from or SHIPPED_RGB_MODEL)),
+        "point_model": str(point_model or "shipped"),
+        "point_model_sha256": file_sha256(Path(point_model or SHIPPED_POINT_MODEL)),
+    }
+    start = {"network": rgb.network.state_dict()}
+    if rgb.classifier is not None and rgb.config.naming == config.naming and not name_also:
+        start["classifier"] = {
+            "network": rgb.classifier.state_dict(),
+            "history": rgb.training.get("classifier_history", []),
+            "copied_from": run.settings["fusion_start"]["rgb_model"],
+        }
+    return start
+
+
+def _with_contexts(
+    views: list[ViewImage], scene_dirs: list[Path], point_model: Path | None, config: RGBSegConfig, run: Run
+) -> list[ViewImage]:
+    """``views`` (every view of ``scene_dirs``, in order) with the point features carried into them."""
+    from clutter_shape.segmentation.fused.carry import scene_contexts
+    from clutter_shape.segmentation.fused.network import context_cells
+
+    cells = context_cells(config.network)
+    contexts = scene_contexts(scene_dirs, point_model, cells, run.train.device, run.progress)
+    return [replace(view, context=context) for view, context in zip(views, contexts, strict=True)]
+
+
 class _RGBHooks:
     """The 2D network's hooks for the training engine, and the merge tuning after it."""
 
@@ -263,8 +329,13 @@ class _RGBHooks:
         val: list[ViewImage],
         renderings: list[list[ViewImage]] | None = None,
         name_dirs: list[Path] | None = None,
+        start: dict | None = None,
+        point_model: Path | None = None,
     ):
         self.train, self.config, self.views, self.val_views = train, config, views, val
+        self.start = start
+        """What a fused network starts from (``_fusion_start``)."""
+        self.point_model = point_model
         self.renderings = [views, *(renderings or [])]
         """Every rendering of the training views, index-aligned (scene by scene, view by view)."""
         self.name_dirs = name_dirs or []
@@ -275,15 +346,33 @@ class _RGBHooks:
         return len(self.views)
 
     def build(self) -> ImageInstanceNet:
-        return ImageInstanceNet(self.config.network, len(CATEGORY_NAMES))
+        network = build_network(self.config, len(CATEGORY_NAMES))
+        if self.start is not None:
+            from clutter_shape.segmentation.fused.network import load_rgb_weights
+
+            load_rgb_weights(network, self.start["network"])
+        return network
 
     def loss(self, network: ImageInstanceNet, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
         train = self.train
         pick = batch.rng.integers(len(self.renderings), size=len(batch.indices))
         chosen = [augment(self.renderings[k][i], batch.rng, train) for k, i in zip(pick, batch.indices, strict=True)]
         targets = build_targets(chosen, len(CATEGORY_NAMES), train.min_pixels)
-        outputs = network(network_input(chosen, self.config.network).to(train.device))
+        context = context_input(chosen)
+        outputs = network(
+            network_input(chosen, self.config.network).to(train.device),
+            None if context is None else context.to(train.device),
+        )
         loss = losses(outputs, targets, train.mask_weight, train.size_weight)
+        if "affinity" in outputs:  # the fused network: the paper's L_seg on its prior map
+            from clutter_shape.segmentation.fused.affinity import affinity_losses, cell_labels, ideal_affinity
+            from clutter_shape.segmentation.fused.network import STRIDE
+
+            fusion = self.config.fusion
+            target = ideal_affinity(torch.from_numpy(cell_labels([v.labels for v in chosen], STRIDE)))
+            terms = affinity_losses(outputs["affinity"], target.to(train.device), fusion.lam)
+            loss["total"] = loss["total"] + fusion.affinity_weight * terms.total
+            loss |= {"affinity": terms.total, "affinity_ce": terms.ce}
         return loss["total"], {k: float(v.detach()) for k, v in loss.items()}
 
     def validate(self, network: ImageInstanceNet) -> dict[str, float]:
@@ -292,11 +381,18 @@ class _RGBHooks:
     def summary(self, record: dict) -> str:
         return (
             f"loss {record['total']:.3f} (heatmap {record['heatmap']:.3f}, box {record['box']:.3f}, "
-            f"mask {record['mask']:.3f}) | val 2D mask mAP {100 * record['mask_mAP']:.1f} "
-            f"AP50 {100 * record['mask_AP50']:.1f}"
+            f"mask {record['mask']:.3f}"
+            + (f", affinity {record['affinity']:.3f}" if "affinity" in record else "")
+            + f") | val 2D mask mAP {100 * record['mask_mAP']:.1f} AP50 {100 * record['mask_AP50']:.1f}"
         )
 
     def train_classifier(self, result: Fit) -> dict:
+        if self.start is not None and "classifier" in self.start:
+            result.run.say(
+                f"the mask classifier of {self.start['classifier']['copied_from']} (trained on ground truth)"
+            )
+            self.restore_classifier(self.start["classifier"])
+            return self.start["classifier"]
         views = [list(renderings) for renderings in zip(*self.renderings, strict=True)]
         if self.name_dirs:
             result.run.say(f"reading the views of {len(self.name_dirs)} more scenes for the mask classifier ...")
@@ -324,5 +420,11 @@ class _RGBHooks:
         # for the segmenter
         save_rgb_model(run.out, trained.network, self.config, {"history": trained.history}, self.classifier)
         run.say("tuning the mask erosion, the category rule and h of the merging on the validation scenes ...")
-        best, tuning = tune_merging(RGBSegmenter(run.out, self.train.device), run.tune_dirs, run.say)
+        if self.config.fusion is None:
+            segmenter = RGBSegmenter(run.out, self.train.device)
+        else:
+            from clutter_shape.segmentation.fused.predict import FusedSegmenter
+
+            segmenter = FusedSegmenter(run.out, self.train.device, point_model=self.point_model)
+        best, tuning = tune_merging(segmenter, run.tune_dirs, run.say)
         return {"best": best, "tuning": tuning}
