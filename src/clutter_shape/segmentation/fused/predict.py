@@ -15,6 +15,7 @@ from clutter_shape.segmentation.fused.network import context_cells
 from clutter_shape.segmentation.predict import PointSegmenter
 from clutter_shape.segmentation.rgb.config import MergeConfig
 from clutter_shape.segmentation.rgb.predict import RGBSegmenter
+from clutter_shape.segmentation.samples import CloudSample
 
 
 class FusedSegmenter(RGBSegmenter):
@@ -35,7 +36,7 @@ class FusedSegmenter(RGBSegmenter):
             raise ClutterShapeError(f"{model} is an RGB model, not a fused one (segment it with --method rgb)")
         self.points = PointSegmenter(point_model, device) if fusion.context == "points" else None
 
-    def context(self, scene: SceneData, cloud: FusedCloud | None) -> torch.Tensor | None:
+    def context(self, scene: SceneData, cloud: FusedCloud | CloudSample | None) -> torch.Tensor | None:
         if self.points is None:  # the affinity from the 2D features alone
             return None
         cloud = cloud if cloud is not None else fuse_scene(scene, with_labels=False)

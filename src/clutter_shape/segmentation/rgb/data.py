@@ -125,9 +125,9 @@ def network_input(views: list[ViewImage], config: ImageNetConfig) -> torch.Tenso
     return torch.cat(channels, dim=1)
 
 
-def context_input(views: list[ViewImage]) -> torch.Tensor | None:
-    """(B, D + 1, h / 8, w / 8) float32 context input of the fused network, or None where the
-    views carry none (the RGB branch)."""
+def context_input(views: list[ViewImage], device: str = "cpu") -> torch.Tensor | None:
+    """(B, D + 1, h / 8, w / 8) float32 context input of the fused network on ``device``, or
+    None where the views carry none (the RGB branch)."""
     if views[0].context is None:
         return None
-    return torch.from_numpy(np.stack([v.context for v in views]).astype(np.float32))
+    return torch.from_numpy(np.stack([v.context for v in views]).astype(np.float32)).to(device)

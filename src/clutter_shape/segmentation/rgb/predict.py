@@ -18,6 +18,7 @@ from clutter_shape.segmentation.rgb.detect import ViewMasks, detect
 from clutter_shape.segmentation.rgb.merge import merge_partitions, partitions, segmentation_from_partitions
 from clutter_shape.segmentation.rgb.model_io import load_rgb_model
 from clutter_shape.segmentation.rgb.naming import name_masks
+from clutter_shape.segmentation.samples import CloudSample
 
 
 class RGBSegmenter:
@@ -33,14 +34,15 @@ class RGBSegmenter:
         """Whether the mask classifier names the masks (the model has one, and ``naming``);
         otherwise the detector's heatmap does, as in the paper."""
 
-    def context(self, scene: SceneData, cloud: FusedCloud | None) -> torch.Tensor | None:
+    def context(self, scene: SceneData, cloud: FusedCloud | CloudSample | None) -> torch.Tensor | None:
         """The network's context input for the views of ``scene``: none for the RGB branch
         (``fused.predict.FusedSegmenter`` carries the point features into the views)."""
         return None
 
-    def view_masks(self, scene: SceneData, cloud: FusedCloud | None = None) -> list[ViewMasks]:
+    def view_masks(self, scene: SceneData, cloud: FusedCloud | CloudSample | None = None) -> list[ViewMasks]:
         """Instances of every view, masks at the views' full resolution. ``cloud``, the
-        scene's fused cloud, spares the fused method fusing it again."""
+        scene's fused cloud (anything with its ``points`` and ``colors``), spares the fused
+        method fusing it again."""
         config = self.model.config
         images = [view_image(view, config.network) for view in scene.views]
         inputs = network_input(images, config.network).to(self.device)

@@ -105,10 +105,7 @@ def mask_ap(
     with torch.no_grad():
         for start in range(0, len(views), 8):
             chunk = views[start : start + 8]
-            context = context_input(chunk)
-            outputs = network(
-                network_input(chunk, config.network).to(device), None if context is None else context.to(device)
-            )
+            outputs = network(network_input(chunk, config.network).to(device), context_input(chunk, device))
             for i, view in enumerate(chunk):
                 found = detect(outputs, i, config.detect, view.labels.shape)
                 scenes.append(view_instances(found.labels, found.category, found.score, view.labels, view.categories))
@@ -122,7 +119,7 @@ def tune_merging(segmenter: RGBSegmenter, sets: list[list[Path]], say) -> tuple[
     scene folders. Returns (the chosen merge settings, the mAP and AP50 of every
     combination, with the mAP of each set)."""
     prepared = [
-        [(scene, load_sample(d), segmenter.view_masks(scene)) for d, scene in ((d, load_scene(d)) for d in dirs)]
+        [(scene, sample, segmenter.view_masks(scene, sample)) for scene, sample in map(_scene_and_sample, dirs)]
         for dirs in sets
     ]
     results, scores = {}, {}
@@ -152,6 +149,12 @@ def tune_merging(segmenter: RGBSegmenter, sets: list[list[Path]], say) -> tuple[
                 results[key], scores[(erosion, across, threshold)] = tuning_row(f"{key} m^2", settings, per_set, say)
     erosion, across, threshold = max(scores, key=lambda chosen: scores[chosen])
     return {"erosion": erosion, "across_categories": across, "chamfer_threshold": threshold}, results
+
+
+def _scene_and_sample(scene_dir: Path) -> tuple:
+    """A validation scene and its fused cloud with ground truth (the fused method's point
+    features are computed from this cloud, so the scene is fused once)."""
+    return load_scene(scene_dir), load_sample(scene_dir)
 
 
 def _merged_ap(group: list, group_merged: list, merge):
@@ -358,10 +361,8 @@ class _RGBHooks:
         pick = batch.rng.integers(len(self.renderings), size=len(batch.indices))
         chosen = [augment(self.renderings[k][i], batch.rng, train) for k, i in zip(pick, batch.indices, strict=True)]
         targets = build_targets(chosen, len(CATEGORY_NAMES), train.min_pixels)
-        context = context_input(chosen)
         outputs = network(
-            network_input(chosen, self.config.network).to(train.device),
-            None if context is None else context.to(train.device),
+            network_input(chosen, self.config.network).to(train.device), context_input(chosen, train.device)
         )
         loss = losses(outputs, targets, train.mask_weight, train.size_weight)
         if "affinity" in outputs:  # the fused network: the paper's L_seg on its prior map
