@@ -5,9 +5,10 @@
 Each scene is read from disk, fused (5 views, 4 mm voxels) and segmented exactly as the
 command does: point runs the network and groups; rgb runs the 2D network on the five views,
 projects the masks and merges the partitions; fused runs the point network on the cloud
-first (its time counts in "network") and needs ``--model``. The first scene warms up and is
-not counted.
-Targets (15-object scene, 2-core CPU): point <= 1.5 s and <= 3 GB (issue 3); rgb <= 1.5 s (issue 5).
+first (its time counts in "network") and its refiner names the merged instances (counted
+in "projection + merging"). The first scene warms up and is not counted.
+Targets (15-object scene, 2-core CPU): point <= 1.5 s and <= 3 GB (issue 3); rgb <= 1.5 s (issue 5);
+fused <= 1.6 s and <= 3 GB (issue 11).
 """
 
 from __future__ import annotations
@@ -37,8 +38,6 @@ def main() -> None:
 
     rgb = RGBSegmenter(args.model, args.device) if args.method == "rgb" else None
     if args.method == "fused":
-        if args.model is None:
-            raise SystemExit("--method fused needs --model (no fused model ships yet)")
         rgb = FusedSegmenter(args.model, args.device)
     point = PointSegmenter(args.model, args.device) if args.method == "point" else None
     dirs = scene_dirs(args.split)[: args.scenes + 1]

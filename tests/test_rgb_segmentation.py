@@ -357,7 +357,6 @@ def test_the_shipped_model_segments_a_fresh_scene(ten_object_scene):
     --method rgb` (README), finds the objects of a fresh 10-object scene of held-out
     instances. Category-blind AP50, as categories of unseen instances are the hard part
     (the real figures come from `evaluate`)."""
-    from clutter_shape.evaluation.segmentation_ap import SceneInstances, segmentation_ap
     from clutter_shape.geometry.pointcloud import fuse_scene
     from clutter_shape.segmentation.rgb.model_io import SHIPPED_RGB_MODEL
     from clutter_shape.segmentation.rgb.predict import RGBSegmenter
@@ -368,15 +367,22 @@ def test_the_shipped_model_segments_a_fresh_scene(ten_object_scene):
     assert segmenter.naming and segmenter.model.training["classifier_history"][-1]["val_accuracy"] > 0.8
     scene = load_scene(ten_object_scene)
     cloud = fuse_scene(scene)
-    found = segmenter.segment(scene, cloud.points)
+    assert category_blind_ap50(scene, cloud.labels, segmenter.segment(scene, cloud.points)) > 0.5
+
+
+def category_blind_ap50(scene, labels: np.ndarray, found) -> float:
+    """AP50 of the segmentation ``found`` against the fused cloud's ground-truth ``labels`` of
+    ``scene``, every instance in one category."""
+    from clutter_shape.evaluation.segmentation_ap import SceneInstances, segmentation_ap
+
     blind = SceneInstances(
-        cloud.labels,
+        labels,
         {o.inst_id: 0 for o in scene.objects},
         found.instance,
         np.zeros_like(found.instance_category),
         found.instance_score,
     )
-    assert segmentation_ap([blind], ["object"]).AP50 > 0.5
+    return segmentation_ap([blind], ["object"]).AP50
 
 
 def test_merging_at_several_h_in_one_pass_equals_merging_at_each(ten_object_scene):

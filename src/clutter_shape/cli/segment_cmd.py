@@ -29,16 +29,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         choices=("point", "rgb", "fused"),
         required=True,
         help="point: the point-cloud network; rgb: per-view 2D masks projected and merged; fused: the same with "
-        "the point network's features and a learned pixel affinity fused into the 2D network (the paper's method; "
-        "needs --model, a model of train segmentation --method fused)",
+        "the point network's features and a learned pixel affinity fused into the 2D network (the paper's method)",
     )
     parser.add_argument("--out", type=Path, required=True, help="prediction folder")
     parser.add_argument("--model", type=Path, help="model file (default: the shipped model of the method)")
     parser.add_argument(
         "--point-model",
         type=Path,
-        help="fused: the point model whose per-point features the fused model takes (default: the shipped one, "
-        "which the fused model must have been trained with)",
+        help="fused: the point model whose per-point features the fused model takes (default: the shipped one; "
+        "it must be the one the fused model was trained with)",
     )
     parser.add_argument("--device", default="cpu")
     parser.add_argument(
@@ -52,6 +51,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         choices=("classifier", "detector"),
         help="rgb: name each mask by the model's mask classifier (the default where the model has one) or by "
         "the detector's centre heatmap alone (the paper's way)",
+    )
+    parser.add_argument(
+        "--refiner-weight",
+        type=float,
+        metavar="W",
+        help="fused: weight of the point model's refiner in each merged instance's name and score, 0..1 (0: the "
+        "masks' votes alone, the paper's naming; default: fused.naming.RefinerNaming's, chosen on validation)",
     )
     parser.add_argument(
         "--semantic-weight",
@@ -99,15 +105,16 @@ def _segmenter(
         from clutter_shape.segmentation.rgb.predict import RGBSegmenter
 
         if args.method == "fused":
+            from clutter_shape.segmentation.fused.naming import RefinerNaming
             from clutter_shape.segmentation.fused.predict import FusedSegmenter
 
-            if args.model is None:
-                raise ClutterShapeError(
-                    "--method fused needs --model: no fused model ships yet (train one with clutter-shape train "
-                    "segmentation DATASET --method fused --out MODEL)"
-                )
+            refiner = RefinerNaming() if args.refiner_weight is None else RefinerNaming(args.refiner_weight)
             rgb = FusedSegmenter(
-                args.model, args.device, naming=args.naming != "detector", point_model=args.point_model
+                args.model,
+                args.device,
+                naming=args.naming != "detector",
+                point_model=args.point_model,
+                refiner=refiner,
             )
         else:
             rgb = RGBSegmenter(args.model, args.device, naming=args.naming != "detector")
@@ -143,8 +150,11 @@ def run(args: argparse.Namespace) -> int:
     for given, flag in ((args.merge_categories, "--merge-categories"), (args.naming, "--naming")):
         if given is not None and args.method == "point":
             raise ClutterShapeError(f"{flag} belongs to --method rgb or fused")
-    if args.point_model is not None and args.method != "fused":
-        raise ClutterShapeError("--point-model belongs to --method fused")
+    for given, flag in ((args.point_model, "--point-model"), (args.refiner_weight, "--refiner-weight")):
+        if given is not None and args.method != "fused":
+            raise ClutterShapeError(f"{flag} belongs to --method fused")
+    if args.refiner_weight is not None and not 0.0 <= args.refiner_weight <= 1.0:  # nan too
+        raise ClutterShapeError(f"--refiner-weight must lie in 0..1, not {args.refiner_weight}")
     point_options = (
         (args.semantic_weight, "--semantic-weight"),
         (args.scales, "--scales"),

@@ -17,6 +17,9 @@ from clutter_shape.torch_io import check_device, cpu_state, read_model_file, sav
 FORMAT = "clutter-shape-rgb-segmentation/1"
 SHIPPED_RGB_MODEL = Path(__file__).parent.parent / "data" / "rgb_segmentation.pt"
 """The model ``segment --method rgb`` uses by default (made by ``train segmentation --method rgb``)."""
+SHIPPED_FUSED_MODEL = Path(__file__).parent.parent / "data" / "fused_segmentation.pt"
+"""The model ``segment --method fused`` uses by default (made by ``train segmentation --method fused``)."""
+SHIPPED = {"rgb": SHIPPED_RGB_MODEL, "fused": SHIPPED_FUSED_MODEL}
 
 
 def build_network(config: RGBSegConfig, num_categories: int) -> ImageInstanceNet:
@@ -57,14 +60,16 @@ def save_rgb_model(
     save_torch(path, payload)
 
 
-def load_rgb_model(path: Path | None = None, device: str = "cpu") -> RGBModel:
+def load_rgb_model(path: Path | None = None, device: str = "cpu", method: str = "rgb") -> RGBModel:
+    """The model file ``path``; without one, the shipped model of ``method`` ("rgb" or "fused")."""
     check_device(device)
-    if path is None and not SHIPPED_RGB_MODEL.is_file():
+    shipped = SHIPPED[method]
+    if path is None and not shipped.is_file():
         raise ClutterShapeError(
-            f"the shipped RGB model {SHIPPED_RGB_MODEL} is missing (reinstall the package, or train one with "
-            "clutter-shape train segmentation DATASET --method rgb --out MODEL and pass --model MODEL)"
+            f"the shipped {method} model {shipped} is missing (reinstall the package, or train one with "
+            f"clutter-shape train segmentation DATASET --method {method} --out MODEL and pass --model MODEL)"
         )
-    path = Path(path) if path is not None else SHIPPED_RGB_MODEL
+    path = Path(path) if path is not None else shipped
     payload = read_model_file(path, FORMAT)
     categories = payload["categories"]
     try:

@@ -11,6 +11,7 @@ import torch
 
 from clutter_shape.dataset.predictions import Segmentation
 from clutter_shape.dataset.reader import SceneData
+from clutter_shape.errors import ClutterShapeError
 from clutter_shape.geometry.pointcloud import FusedCloud
 from clutter_shape.segmentation.rgb.config import MergeConfig
 from clutter_shape.segmentation.rgb.data import network_input, view_image
@@ -24,10 +25,15 @@ from clutter_shape.segmentation.samples import CloudSample
 class RGBSegmenter:
     """``segment --method rgb`` with a model file (default: the shipped model)."""
 
+    method = "rgb"
+    """Whose shipped model loads when no model file is given."""
+
     def __init__(
         self, model: Path | None = None, device: str = "cpu", merge: MergeConfig | None = None, naming: bool = True
     ):
-        self.model = load_rgb_model(model, device)
+        self.model = load_rgb_model(model, device, self.method)
+        if self.method == "rgb" and self.model.config.fusion is not None:
+            raise ClutterShapeError(f"{model} is a fused model, not an RGB one (segment it with --method fused)")
         self.device = device
         self.merge = merge or self.model.config.merge
         self.naming = naming and self.model.classifier is not None
