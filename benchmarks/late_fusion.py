@@ -11,7 +11,7 @@ writes them). For every scene this scores, with the spec's segmentation AP:
   best point IoU with any instance of the other method (agreement as a confidence);
 - ``union``: those rescored instances and, below them, the other method's instances that no
   point instance matches (IoU < 0.5) at ``w`` times their score, each kept where at least half
-  its points are still free (disjoint instances, as the spec wants).
+  its points are still free (``grouping.resolve_overlaps``: disjoint instances, as the spec wants).
 
 It prints mAP and category-blind mAP per combination and weight ``w``.
 """
@@ -28,6 +28,10 @@ from clutter_shape.evaluation.segmentation_ap import SceneInstances, category_bl
 from clutter_shape.evaluation.segmentation_eval import find_prediction_dirs, scene_instances
 from clutter_shape.geometry.pointcloud import FusionConfig
 from clutter_shape.objects.categories import CATEGORY_NAMES
+from clutter_shape.segmentation.config import GroupingConfig
+from clutter_shape.segmentation.grouping import resolve_overlaps
+
+UNION = GroupingConfig(min_points=1, min_kept_fraction=0.5)
 
 
 def point_iou(a: np.ndarray, b: np.ndarray, num_a: int, num_b: int) -> np.ndarray:
@@ -49,21 +53,18 @@ def combine(point: SceneInstances, other: Segmentation, mode: str, weight: float
     if mode == "rescored":
         return SceneInstances(point.gt_instance, point.gt_category, point.pred_instance, point.pred_category, score)
     unmatched = np.flatnonzero(iou.max(0) < 0.5) if m else np.arange(k)
-    candidates = [(score[i], point.pred_instance == i, point.pred_category[i]) for i in range(m)]
-    candidates += [
-        (weight * other.instance_score[j], other.instance == j, other.instance_category[j]) for j in unmatched
-    ]
-    instance = np.full(len(point.pred_instance), -1, dtype=np.int64)
-    kept_category, kept_score = [], []
-    for s, members, category in sorted(candidates, key=lambda c: -c[0]):
-        free = members & (instance < 0)
-        if free.sum() >= max(0.5 * members.sum(), 1):
-            instance[free] = len(kept_category)
-            kept_category.append(category)
-            kept_score.append(s)
-    return SceneInstances(
-        point.gt_instance, point.gt_category, instance, np.array(kept_category, dtype=np.int64), np.array(kept_score)
-    )
+    found = [(float(score[i]), int(point.pred_category[i]), np.flatnonzero(point.pred_instance == i)) for i in range(m)]
+    for j in unmatched:
+        found.append(
+            (
+                float(weight * other.instance_score[j]),
+                int(other.instance_category[j]),
+                np.flatnonzero(other.instance == j),
+            )
+        )
+    # the point branch's own rule: best-scored first, each kept where half its points are still free
+    kept = resolve_overlaps([f for f in found if len(f[2])], len(point.pred_instance), UNION)
+    return SceneInstances(point.gt_instance, point.gt_category, kept.instance, kept.category, kept.score)
 
 
 def main() -> None:

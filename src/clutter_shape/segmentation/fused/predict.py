@@ -66,14 +66,22 @@ class FusedSegmenter(RGBSegmenter):
         self.carries_points = fusion.context == "points"
         """False for the ablation that learns the affinity from the 2D features alone."""
         self.refiner = refiner or RefinerNaming()
-        self._outputs: tuple[tuple[str, int], PointOutputs] | None = None
+        self._outputs: tuple[str, PointOutputs] | None = None
         """The point network's outputs on the last scene's cloud, kept from ``context`` for
-        ``segment`` (the point model's names may blend in its per-point scores)."""
+        ``refine`` (the point model's names may blend in its per-point scores)."""
 
-    def point_outputs(self, scene: SceneData, cloud: FusedCloud | CloudSample) -> PointOutputs:
-        key = (str(scene.path), len(cloud.points))
-        if self._outputs is None or self._outputs[0] != key:
-            self._outputs = (key, self.points.outputs(cloud.points, cloud.colors))
+    def point_outputs(self, scene: SceneData, cloud: FusedCloud | CloudSample | None = None) -> PointOutputs:
+        """The point network's outputs on ``cloud`` (default: the scene's standard fused
+        cloud), run once per scene: the last scene's are kept."""
+        kept = self._outputs
+        if (
+            kept is not None
+            and kept[0] == str(scene.path)
+            and (cloud is None or len(kept[1].embedding) == len(cloud.points))
+        ):
+            return kept[1]
+        cloud = cloud if cloud is not None else fuse_scene(scene, with_labels=False)
+        self._outputs = (str(scene.path), self.points.outputs(cloud.points, cloud.colors))
         return self._outputs[1]
 
     def context(self, scene: SceneData, cloud: FusedCloud | CloudSample | None) -> torch.Tensor | None:
@@ -98,10 +106,7 @@ class FusedSegmenter(RGBSegmenter):
         naming = naming or self.refiner
         probabilities = None
         if self.points.config.grouping.semantic_weight > 0.0 and naming.weight > 0.0:
-            if self._outputs is None or self._outputs[0] != (str(scene.path), len(merged.points)):
-                cloud = fuse_scene(scene, with_labels=False)
-                if len(cloud.points) != len(merged.points):
-                    raise ValueError("the fused method segments the scene's standard fused cloud")
-                self.point_outputs(scene, cloud)
-            probabilities = self._outputs[1].probabilities
+            probabilities = self.point_outputs(scene).probabilities
+            if len(probabilities) != len(merged.points):
+                raise ValueError("the fused method segments the scene's standard fused cloud")
         return refine_instances(merged, self.points, naming, probabilities)
