@@ -1,10 +1,11 @@
 """How the fused method's instances are best named: the refiner's weight ``w``
 (``fused.naming.RefinerNaming``) on validation scenes.
 
-    python benchmarks/fused_naming.py data/val data_ideal/val data_unseen/val [--model FILE] [--weights 0 0.5 1]
+    python benchmarks/fused_naming.py data/val data_ideal/val data_unseen/val [--model FILE]
+        [--weights 0 0.5 1] [--views 1 8]
 
 Each scene is segmented once (the fused network, projection and merging); every weight then
-renames and rescores the same instances (``fused.naming.refine_instances``), and the spec's
+(and refiner view count) renames and rescores the same instances (``fused.naming.refine_instances``), and the spec's
 segmentation AP is printed per split, with the mean over the splits. Use validation splits
 only: the default weight was chosen this way (docs/fusion.md).
 """
@@ -31,21 +32,25 @@ def main() -> None:
     parser.add_argument("splits", type=Path, nargs="+", help="validation splits")
     parser.add_argument("--model", type=Path, help="a fused model (default: the shipped one)")
     parser.add_argument("--weights", type=float, nargs="+", default=[0.0, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0])
+    parser.add_argument(
+        "--views", type=int, nargs="+", default=[None], help="refiner views (default: the point model's count)"
+    )
     args = parser.parse_args()
     segmenter = FusedSegmenter(args.model)
     fusion = FusionConfig()
-    table = {w: [] for w in args.weights}
-    blind = {w: [] for w in args.weights}
+    namings = [RefinerNaming(w, v) for w in args.weights for v in args.views]
+    table: dict[RefinerNaming, list[float]] = {n: [] for n in namings}
+    blind: dict[RefinerNaming, list[float]] = {n: [] for n in namings}
     for split in args.splits:
         merged = []
         for scene_dir in tqdm(scene_dirs(split), desc=f"segment {split}", unit="scene"):
             scene, sample = load_scene(scene_dir), load_sample(scene_dir, fusion)
             found = segmenter.merged(scene, sample.points, segmenter.view_masks(scene, sample))
             merged.append((scene, sample, found))
-        for w in args.weights:
+        for naming in namings:
             scenes = []
             for scene, sample, found in merged:
-                named = segmenter.refine(scene, found, RefinerNaming(w))
+                named = segmenter.refine(scene, found, naming)
                 scenes.append(
                     SceneInstances(
                         sample.instance,
@@ -55,13 +60,14 @@ def main() -> None:
                         named.instance_score,
                     )
                 )
-            table[w].append(100 * segmentation_ap(scenes, CATEGORY_NAMES).mAP)
-            blind[w].append(100 * segmentation_ap([category_blind(s) for s in scenes], ("any",)).mAP)
-    print("| w | " + " | ".join(str(s) for s in args.splits) + " | mean |")
-    print("|---" * (len(args.splits) + 2) + "|")
-    for w in args.weights:
-        cells = " | ".join(f"{a:.2f} ({b:.2f})" for a, b in zip(table[w], blind[w], strict=True))
-        print(f"| {w:g} | {cells} | {np.mean(table[w]):.2f} |")
+            table[naming].append(100 * segmentation_ap(scenes, CATEGORY_NAMES).mAP)
+            blind[naming].append(100 * segmentation_ap([category_blind(s) for s in scenes], ("any",)).mAP)
+    print("| w | views | " + " | ".join(str(s) for s in args.splits) + " | mean |")
+    print("|---" * (len(args.splits) + 3) + "|")
+    for naming in namings:
+        cells = " | ".join(f"{a:.2f} ({b:.2f})" for a, b in zip(table[naming], blind[naming], strict=True))
+        views = "model's" if naming.views is None else naming.views
+        print(f"| {naming.weight:g} | {views} | {cells} | {np.mean(table[naming]):.2f} |")
     print("mAP (category-blind mAP in brackets)")
 
 

@@ -241,3 +241,5 @@ def test_the_refiner_names_and_scores_instances_without_moving_them(ten_object_s
     assert np.array_equal(named.category[instance >= 0], named.instance_category[instance[instance >= 0]])
     with pytest.raises(ValueError, match="0..1"):
         RefinerNaming(1.5)
+    with pytest.raises(ValueError, match="at least one view"):
+        RefinerNaming(0.6, views=0)

@@ -53,6 +53,13 @@ def test_fused_labels_sit_on_their_instances(scene, cloud):
     assert near / labelled.sum() > 0.97
 
 
+def test_rays_of_some_pixels_are_those_of_the_whole_image(scene):
+    camera = scene.views[0].camera
+    pixels = np.array([0, 1, camera.width, camera.width * camera.height - 1, 12345])
+    assert np.array_equal(camera.pixel_rays(pixels), camera.pixel_rays().reshape(-1, 3)[pixels])
+    assert camera.pixel_rays().shape == (camera.height, camera.width, 3)
+
+
 def test_voxel_downsample_by_hand():
     points = np.array([[0.0005, 0.0005, 0.0005], [0.0015, 0.0005, 0.0005], [0.0009, 0.0001, 0.0002], [0.0105, 0, 0]])
     colors = np.array([[10, 0, 0], [20, 0, 0], [30, 0, 0], [200, 100, 50]], dtype=np.uint8)

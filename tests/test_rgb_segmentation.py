@@ -11,6 +11,7 @@ import torch
 from conftest import IDEAL
 from PIL import Image
 from scipy import ndimage
+from scipy.spatial import cKDTree
 
 from clutter_shape.cli.main import main
 from clutter_shape.dataset.predictions import load_segmentation, load_view_masks
@@ -161,6 +162,31 @@ def test_merging_unites_views_of_one_object_only():
     segmentation = segmentation_from_partitions(points, merged, num_views=3, config=MergeConfig(grow_radius=0))
     assert len(segmentation.instance_category) == 2  # the category-5 partition lost its points to b
     assert np.all(segmentation.instance >= 0)
+
+
+def test_merging_skips_only_pairs_that_cannot_unite():
+    """The merging measures a pair only when its box bounds stay below h, and stops a
+    measurement once one side's mean reaches it: the bounds never exceed the chamfer estimate,
+    and a stopped measurement is one that would have reached h anyway."""
+    from clutter_shape.geometry.chamfer import chamfer_distance
+    from clutter_shape.segmentation.rgb.merge import box_bounds, box_bounds_each, strided
+
+    rng = np.random.default_rng(3)
+    sets = [rng.normal(rng.uniform(-0.05, 0.05, 3), 0.01, (int(rng.integers(30, 900)), 3)) for _ in range(12)]
+    boxes = np.array([[*s.min(0), *s.max(0)] for s in sets])
+    sampled = [strided(s, 64) for s in sets]
+    for i, a in enumerate(sets):
+        # the trees hold the whole sets, the means run over the strided ones
+        estimate = np.array(
+            [chamfer_distance(sampled[i], sampled[j], cKDTree(a), cKDTree(b)) for j, b in enumerate(sets)]
+        )
+        bound = box_bounds(sampled[i], boxes) + box_bounds_each(sampled, boxes[i])
+        assert np.all(bound <= estimate + 1e-12)
+        for j, b in enumerate(sets):
+            h = float(np.median(estimate))
+            stopped = chamfer_distance(sampled[i], sampled[j], cKDTree(a), cKDTree(b), stop_at=h)
+            assert stopped == estimate[j] or (stopped == np.inf and estimate[j] >= h)
+    assert box_bounds(sets[0], boxes[:1]) == 0.0  # a set lies inside its own box
 
 
 def test_label_erosion_matches_eroding_every_mask():

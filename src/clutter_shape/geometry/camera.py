@@ -49,14 +49,19 @@ class Camera:
             uv = uvw[:, :2] / z[:, None]
         return uv, z
 
-    def pixel_rays(self) -> np.ndarray:
-        """(height, width, 3) float64 camera-frame rays with z = 1, one per pixel centre."""
-        u, v = np.meshgrid(np.arange(self.width, dtype=np.float64), np.arange(self.height, dtype=np.float64))
+    def pixel_rays(self, pixels: np.ndarray | None = None) -> np.ndarray:
+        """(height, width, 3) float64 camera-frame rays with z = 1, one per pixel centre; with
+        ``pixels`` (n,) flat indices (row * width + column), (n, 3) rays of those alone."""
+        if pixels is None:
+            pixels = np.arange(self.width * self.height)
+            shape: tuple[int, ...] = (self.height, self.width, 3)
+        else:
+            shape = (len(pixels), 3)
+        v, u = np.divmod(np.asarray(pixels, dtype=np.int64), self.width)
         fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
-        skew = self.K[0, 1]
         y = (v - cy) / fy
-        x = (u - cx - skew * y) / fx
-        return np.stack([x, y, np.ones_like(x)], axis=-1)
+        x = (u - cx - self.K[0, 1] * y) / fx
+        return np.stack([x, y, np.ones_like(x)], axis=-1).reshape(shape)
 
     def backproject(self, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Back-project a depth image to world points.
@@ -76,7 +81,7 @@ class Camera:
             raise ValueError(f"depth must be ({self.height}, {self.width}), got {depth.shape}")
         flat = depth.reshape(-1)
         pixels = np.flatnonzero(np.isfinite(flat) & (flat > 0))
-        rays = self.pixel_rays().reshape(-1, 3)[pixels]
+        rays = self.pixel_rays(pixels)
         cam = rays * flat[pixels, None]
         world = (cam - self.t_w2c) @ self.R_w2c
         return world, pixels

@@ -28,12 +28,15 @@ def chamfer_distance(
     tree_b: cKDTree | None = None,
     samples: int | None = None,
     workers: int = -1,
+    stop_at: float = np.inf,
 ) -> float:
     """CD between point sets ``a`` (n, 3) and ``b`` (m, 3), by nearest-neighbour queries.
 
     ``tree_a``/``tree_b``: prebuilt trees of ``a``/``b`` (built here when not given). With
     ``samples``, each mean is taken over evenly strided points of its side, ``samples`` to
     twice as many (against the whole other side): an estimate that stays fast for large sets.
+    ``stop_at``: once one side's mean reaches it, inf is returned without the other side (for
+    callers that only need to know whether CD is below it).
     """
     if len(a) == 0 or len(b) == 0:
         raise ValueError("chamfer distance needs two non-empty point sets")
@@ -42,6 +45,8 @@ def chamfer_distance(
     if samples is not None:
         a, b = a[:: max(1, len(a) // samples)], b[:: max(1, len(b) // samples)]
     ab, _ = tree_b.query(a, workers=workers)
+    if float(np.mean(ab**2)) >= stop_at:
+        return np.inf
     ba, _ = tree_a.query(b, workers=workers)
     return float(_both_ways(ab**2, ba**2))
 

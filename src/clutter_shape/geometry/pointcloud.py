@@ -114,6 +114,8 @@ def voxel_downsample(
     centroids /= counts[:, None]
     mean_colors = np.stack([np.bincount(inverse, weights=colors[:, j], minlength=n) for j in range(3)], axis=1)
     mean_colors = np.rint(mean_colors / counts[:, None]).astype(np.uint8)
+    if len(labels) and (labels == labels[0]).all():  # one label (none, without masks): nothing to count
+        return centroids, mean_colors, np.full(n, labels[0], dtype=np.int32), counts.astype(np.int32)
     # Majority label: count (voxel, label) pairs, keep the most frequent pair per voxel.
     pairs, _, pair_counts = unique_rows(np.stack([inverse, labels.astype(np.int64)], axis=1))
     order = np.lexsort((pairs[:, 1], -pair_counts, pairs[:, 0]))

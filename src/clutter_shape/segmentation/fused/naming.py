@@ -38,9 +38,17 @@ class RefinerNaming:
     0.9 and 59.80 at 1 (docs/fusion.md). Above 0.6 the unseen instances gain and the
     exact-depth scenes lose: the refiner learnt from `kinect` clouds."""
 
+    views: int | None = 4
+    """Turned copies of each instance the refiner answers for, averaged; None: the point
+    model's own count (``GroupingConfig.refiner_views``, 8 for the shipped one). Chosen on
+    the same validation scenes at w = 0.6: mean mAP 60.40 / 60.54 / 61.23 / 60.89 with 1 / 2
+    / 4 / 8 views (docs/fusion.md); 4 also halves the refiner's time against 8."""
+
     def __post_init__(self) -> None:
         if not 0.0 <= self.weight <= 1.0:
             raise ValueError(f"the refiner's weight must lie in 0..1, not {self.weight}")
+        if self.views is not None and self.views < 1:
+            raise ValueError(f"the refiner needs at least one view, not {self.views}")
 
 
 def refine_instances(
@@ -61,7 +69,7 @@ def refine_instances(
     kept = [k for k, m in enumerate(members) if len(m)]
     refined, iou = score_proposals(
         refiner, segmentation.points, [members[k] for k in kept], points.config.refine.points, points.device,
-        grouping.refiner_views,
+        grouping.refiner_views if naming.views is None else naming.views,
     )  # fmt: skip
     if grouping.semantic_weight > 0.0:
         if probabilities is None:

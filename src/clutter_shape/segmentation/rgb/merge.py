@@ -14,6 +14,7 @@ instances grow over the cloud points no mask reached (``grow_instances``).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from itertools import compress
 
 import numpy as np
 from scipy import ndimage
@@ -103,10 +104,10 @@ def merge_partitions(
     while the closest pair is below h.
 
     The distance is the spec's chamfer distance, each mean over ``samples`` to twice as many
-    evenly strided points of its side (an estimate that keeps merging fast as partitions grow).
-    Each point of one set is at least the gap between the two sets' bounding boxes from the
-    other set, so chamfer >= 2 gap^2: pairs farther apart than that cannot unite and are not
-    measured.
+    evenly strided points of its side against the whole other side (an estimate that keeps
+    merging fast as partitions grow). Pairs that cannot unite are not measured to the end: a
+    point is at least as far from a set as from that set's bounding box (``box_bounds``), and
+    the measurement stops once one side's mean reaches h.
     """
     return merge_partitions_at(cloud_points, parts, [threshold], across_categories, samples)[0]
 
@@ -134,24 +135,33 @@ def merge_partitions_at(
     largest = float(thresholds[order[-1]])
     alive = list(parts)
     trees = [cKDTree(cloud_points[p.points]) for p in alive]
+    sampled = [strided(cloud_points[p.points], samples) for p in alive]
     boxes = np.array([[*cloud_points[p.points].min(0), *cloud_points[p.points].max(0)] for p in alive])
     n = len(alive)
 
-    def distance_between(i: int, j: int) -> float:
-        a, b = alive[i], alive[j]
-        if (a.category != b.category and not across_categories) or a.views & b.views:
-            return np.inf
-        gap = np.maximum(0.0, np.maximum(boxes[i, :3] - boxes[j, 3:], boxes[j, :3] - boxes[i, 3:]))
-        if 2.0 * float(gap @ gap) >= largest:
-            return np.inf
-        return chamfer_distance(
-            cloud_points[a.points], cloud_points[b.points], trees[i], trees[j], samples=samples, workers=1
-        )
+    categories = np.array([p.category for p in alive])
+    view_bits = np.array([sum(1 << k for k in p.views) for p in alive])
+
+    def distances_from(i: int, others: np.ndarray) -> np.ndarray:
+        """Distances of instance ``i`` to ``others``: inf where they may not unite (another
+        category, a shared view) or where the box bounds already reach the largest h."""
+        out = np.full(len(others), np.inf)
+        allowed = (view_bits[others] & view_bits[i]) == 0
+        if not across_categories:
+            allowed &= categories[others] == categories[i]
+        candidates = np.flatnonzero(allowed)
+        if len(candidates) == 0:
+            return out
+        theirs = [sampled[others[c]] for c in candidates]
+        bound = box_bounds(sampled[i], boxes[others[candidates]]) + box_bounds_each(theirs, boxes[i])
+        for c, points in zip(candidates[bound < largest], compress(theirs, bound < largest), strict=True):
+            j = others[c]
+            out[c] = chamfer_distance(sampled[i], points, trees[i], trees[j], workers=1, stop_at=largest)
+        return out
 
     distance = np.full((n, n), np.inf)
-    for i in range(n):
-        for j in range(i + 1, n):
-            distance[i, j] = distance_between(i, j)
+    for i in range(n - 1):
+        distance[i, i + 1 :] = distances_from(i, np.arange(i + 1, n))
     active = np.ones(n, dtype=bool)
     pending = list(order)  # thresholds not yet reached, smallest first
     while pending:
@@ -164,13 +174,39 @@ def merge_partitions_at(
         a, b = alive[i], alive[j]
         alive[i] = a.united(b)
         trees[i] = cKDTree(cloud_points[alive[i].points])
+        sampled[i] = strided(cloud_points[alive[i].points], samples)
         boxes[i] = np.concatenate([np.minimum(boxes[i, :3], boxes[j, :3]), np.maximum(boxes[i, 3:], boxes[j, 3:])])
         active[j] = False
         distance[j, :] = distance[:, j] = np.inf
-        for other in np.flatnonzero(active):
-            if other != i:
-                distance[min(i, other), max(i, other)] = distance_between(i, other)
+        categories[i], view_bits[i] = alive[i].category, view_bits[i] | view_bits[j]
+        others = np.flatnonzero(active)
+        others = others[others != i]
+        distance[np.minimum(i, others), np.maximum(i, others)] = distances_from(i, others)
     return results
+
+
+def strided(points: np.ndarray, samples: int) -> np.ndarray:
+    """The evenly strided subset of ``points`` that the merging's chamfer estimate averages
+    over (``samples`` to twice as many points)."""
+    return points[:: max(1, len(points) // samples)]
+
+
+def box_bounds(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """Mean squared distance of ``points`` (m, 3) to each axis-aligned box of ``boxes`` (k, 6:
+    min xyz, max xyz), shape (k,). It is no more than their mean squared distance to any set
+    inside the box, so the bounds of a pair's two sides add up to a lower bound of the chamfer
+    estimate, and pairs whose bound reaches h are not measured."""
+    gap = np.maximum(0.0, np.maximum(boxes[:, None, :3] - points, points - boxes[:, None, 3:]))
+    return np.einsum("kmi,kmi->km", gap, gap).mean(axis=1)
+
+
+def box_bounds_each(point_sets: list[np.ndarray], box: np.ndarray) -> np.ndarray:
+    """``box_bounds`` of each of ``point_sets`` to the one ``box``, shape (len(point_sets),)."""
+    lengths = np.array([len(p) for p in point_sets])
+    points = np.concatenate(point_sets)
+    gap = np.maximum(0.0, np.maximum(box[:3] - points, points - box[3:]))
+    squared = np.einsum("mi,mi->m", gap, gap)
+    return np.add.reduceat(squared, np.concatenate([[0], np.cumsum(lengths)[:-1]])) / lengths
 
 
 def instance_score(partition: Partition, num_views: int) -> float:
