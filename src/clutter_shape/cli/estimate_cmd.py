@@ -16,6 +16,8 @@ from clutter_shape.dataset.predictions import SEGMENTATION, load_segmentation
 from clutter_shape.dataset.reader import load_scene, scene_dirs
 from clutter_shape.dataset.shape_predictions import OBJECTS, save_estimates
 from clutter_shape.errors import ClutterShapeError
+from clutter_shape.pose.config import PoseEstimateConfig
+from clutter_shape.pose.joint_fit import JointFitConfig
 from clutter_shape.shape.config import DEFORM_MODES, EstimateConfig
 
 
@@ -43,9 +45,19 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     parser.add_argument(
         "--pose",
-        choices=("known",),
+        choices=("known", "estimated"),
         default="known",
-        help="known: the true pose from scene_objects.json (the paper's protocol)",
+        help="known: the true pose from scene_objects.json (the paper's protocol, the default); estimated: "
+        "from each instance's observed points and category alone (the pose model, --pose-model)",
+    )
+    parser.add_argument(
+        "--pose-model", type=Path, help="with --pose estimated: pose model file (default: the shipped model)"
+    )
+    parser.add_argument(
+        "--joint-fit-steps",
+        type=int,
+        help=f"with --pose estimated: steps of the joint fit of pose and scale to the observed points (default "
+        f"{JointFitConfig().steps}; 0: the pose network's poses as they are)",
     )
     parser.add_argument(
         "--refine-steps",
@@ -129,6 +141,11 @@ def run(args: argparse.Namespace) -> int:
     from clutter_shape.shape.model_io import SHIPPED_SHAPE_MODEL
     from clutter_shape.shape.pose import KnownPose
 
+    for option, given in (("--pose-model", args.pose_model), ("--joint-fit-steps", args.joint_fit_steps)):
+        if given is not None and args.pose != "estimated":
+            raise ClutterShapeError(f"{option} applies to --pose estimated only")
+    if args.joint_fit_steps is not None and args.joint_fit_steps < 0:
+        raise ClutterShapeError(f"--joint-fit-steps must be 0 or more, got {args.joint_fit_steps}")
     if args.refine_steps < 0:
         raise ClutterShapeError(f"--refine-steps must be 0 or more, got {args.refine_steps}")
     if not args.variant_weight >= 0:
@@ -153,6 +170,18 @@ def run(args: argparse.Namespace) -> int:
         ),
     )
     estimator = ShapeEstimator(args.model, args.deform, config, device=args.device)
+    estimated = None
+    if args.pose == "estimated":
+        from clutter_shape.pose.estimate import EstimatedPose
+        from clutter_shape.pose.model_io import SHIPPED_POSE_MODEL
+
+        pose_config = PoseEstimateConfig()
+        if args.joint_fit_steps is not None:
+            pose_config = replace(pose_config, joint_fit=replace(pose_config.joint_fit, steps=args.joint_fit_steps))
+        estimated = EstimatedPose(
+            args.pose_model, pose_config, args.device, estimator.fit_bank, estimator.model.config.scale_range
+        )
+        pose_model = Path(args.pose_model or SHIPPED_POSE_MODEL)
     model_path = Path(args.model or SHIPPED_SHAPE_MODEL)
     method = {
         "segmentation": args.segmentation,
@@ -164,17 +193,24 @@ def run(args: argparse.Namespace) -> int:
         "model": str(model_path),
         "model_sha256": hashlib.sha256(model_path.read_bytes()).hexdigest(),
     }
+    if estimated is not None:
+        method.update(
+            pose_model=str(pose_model),
+            pose_model_sha256=hashlib.sha256(pose_model.read_bytes()).hexdigest(),
+            pose_fit=asdict(estimated.config),
+        )
     total_objects = total_skipped = 0
     for scene_dir, seg_dir, pred_dir in tqdm(jobs, desc="estimate", unit="scene", disable=args.quiet or len(jobs) < 2):
         scene = load_scene(scene_dir)
-        truth = fuse_scene(scene)
+        truth = fuse_scene(scene) if seg_dir is None or estimated is None else None  # the masks' labels
         if seg_dir is None:
             if scene.objects is None:
                 raise ClutterShapeError(f"{scene_dir}: --segmentation gt needs scene_objects.json")
             segmentation = segmentation_from_truth(truth, {o.inst_id: o.category for o in scene.objects})
         else:
             segmentation = load_segmentation(seg_dir)
-        result = estimator.estimate(segments_of(segmentation), KnownPose(scene, truth))
+        poses = estimated if estimated is not None else KnownPose(scene, truth)
+        result = estimator.estimate(segments_of(segmentation), poses)
         save_estimates(
             pred_dir, scene.name, method, result.objects, result.skipped, renumbered(segmentation, result.kept)
         )

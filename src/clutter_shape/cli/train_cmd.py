@@ -1,4 +1,4 @@
-"""``clutter-shape train segmentation|shape``: train a segmentation or shape model."""
+"""``clutter-shape train segmentation|shape|pose``: train a segmentation, shape or pose model."""
 
 from __future__ import annotations
 
@@ -8,23 +8,24 @@ from pathlib import Path
 from typing import TypeVar
 
 from clutter_shape.errors import ClutterShapeError
+from clutter_shape.pose.config import PoseTrainConfig
 from clutter_shape.segmentation.config import TrainConfig
 from clutter_shape.segmentation.fused.config import CONTEXTS, FusionConfig
 from clutter_shape.segmentation.rgb.config import ImageTrainConfig
 from clutter_shape.shape.config import ShapeTrainConfig
 
-Config = TypeVar("Config", TrainConfig, ShapeTrainConfig, ImageTrainConfig)
+Config = TypeVar("Config", TrainConfig, ShapeTrainConfig, ImageTrainConfig, PoseTrainConfig)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
         "train",
-        help="train a segmentation or shape model on a simulated dataset",
+        help="train a segmentation, shape or pose model on a simulated dataset",
         description="Train on DATASET/train, validate on DATASET/val after every epoch (segmentation: mAP; "
-        "shape: chamfer distance), write MODEL. "
+        "shape: chamfer distance; pose: the share within 10 deg 5 cm), write MODEL. "
         "A checkpoint beside MODEL is written every epoch; rerunning the same command resumes from it.",
     )
-    parser.add_argument("task", choices=("segmentation", "shape"), help="what to train")
+    parser.add_argument("task", choices=("segmentation", "shape", "pose"), help="what to train")
     parser.add_argument("dataset", type=Path, help="dataset folder with train and val splits")
     parser.add_argument(
         "--method",
@@ -34,11 +35,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "point features of a point model (--point-model)",
     )
     parser.add_argument("--out", type=Path, required=True, help="model file to write (.pt)")
-    configs = (TrainConfig(), ImageTrainConfig(), ShapeTrainConfig())
+    configs = (TrainConfig(), ImageTrainConfig(), ShapeTrainConfig(), PoseTrainConfig())
 
     def defaults(name: str) -> str:
-        point, rgb, shape = (getattr(c, name) for c in configs)
-        return f"default {point} (segmentation, point) / {rgb} (segmentation, rgb) / {shape} (shape)"
+        point, rgb, shape, pose = (getattr(c, name) for c in configs)
+        return f"default {point} (segmentation, point) / {rgb} (segmentation, rgb) / {shape} (shape) / {pose} (pose)"
 
     parser.add_argument("--epochs", type=int, help=defaults("epochs"))
     parser.add_argument("--scenes", type=int, help="training scenes used at most, " + defaults("max_train_scenes"))
@@ -193,10 +194,12 @@ def run(args: argparse.Namespace) -> int:
     for option, given in (("--refine-also", bool(args.refine_also)), ("--no-compile", args.compile is not None)):
         if given and (args.task, args.method) != ("segmentation", "point"):
             raise ClutterShapeError(f"{option} applies to segmentation with --method point only")
-    if args.task == "shape":
+    if args.task in ("shape", "pose"):
         if args.tune_also:
-            raise ClutterShapeError("--tune-also applies to segmentation only (shape has nothing to tune)")
-        return _train_shape(args)
+            raise ClutterShapeError(f"--tune-also applies to segmentation only ({args.task} has nothing to tune)")
+        if args.templates is not None and args.task == "pose":
+            raise ClutterShapeError("--templates applies to shape only")
+        return _train_shape(args) if args.task == "shape" else _train_pose(args)
     if args.method in ("rgb", "fused"):
         return _train_rgb(args)
     from clutter_shape.segmentation.train import grouping_name, train_point_segmentation
@@ -225,6 +228,20 @@ def _train_shape(args: argparse.Namespace) -> int:
         f"{args.out}: {training['train_instances']} instances of {training['train_scenes']} scenes, "
         f"{len(training['history'])} epochs in {training['seconds'] / 60:.1f} min; val CD (mm^2) "
         + ", ".join(f"{mode} {value:.1f}" for mode, value in final.items())
+    )
+    return 0
+
+
+def _train_pose(args: argparse.Namespace) -> int:
+    from clutter_shape.pose.train import train_pose
+
+    config = _with_options(PoseTrainConfig(), args)
+    training = train_pose(args.dataset, args.out, config, progress=not args.quiet)
+    final = training["final_val"]
+    print(
+        f"{args.out}: {training['train_instances']} instances of {training['train_scenes']} scenes, "
+        f"{len(training['history'])} epochs in {training['seconds'] / 60:.1f} min; val {final['10deg5cm']:.1f}% "
+        f"within 10 deg 5 cm, {final['5deg2cm']:.1f}% within 5 deg 2 cm"
     )
     return 0
 

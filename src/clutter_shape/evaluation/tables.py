@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from clutter_shape.errors import ClutterShapeError
+from clutter_shape.evaluation.pose_eval import METRICS
 
 CLUTTER_LEVELS = {(5, 15): "Random", (5, 5): "Easy", (10, 10): "Normal", (15, 15): "Hard"}
 """Table columns by the split's objects per scene (dataset.json)."""
@@ -65,4 +66,26 @@ def chamfer_table(
         return f"{value:.2f}" if count is None else f"{value:.2f} ({count[0]}/{count[1]})"
 
     rows = [f"| {method} | " + " | ".join(cell(method, c) for c in columns) + " |" for method in results]
+    return "\n".join([head, rule, *rows])
+
+
+def pose_table(results: dict[str, dict[str, dict]]) -> str:
+    """Pose accuracy: ``results[method][column]`` = ``PoseAccuracy.to_json()`` -> Markdown,
+    a row per (method, column), the shares of true positives with those of all ground truth
+    in brackets."""
+    if not results:
+        raise ClutterShapeError("nothing to tabulate")
+    columns = _columns(results)
+    head = "| Method | Split | " + " | ".join(METRICS) + " | TP / GT |"
+    rule = "|---|---|" + "---|" * (len(METRICS) + 1)
+    rows = []
+    for method, by_column in results.items():
+        for column in columns:
+            r = by_column.get(column)
+            if r is None:
+                continue
+            cells = [f"{r['of_true_positives'][m]:.1f} ({r['of_ground_truth'][m]:.1f})" for m in METRICS]
+            rows.append(
+                f"| {method} | {column} | " + " | ".join(cells) + f" | {r['true_positives']} / {r['ground_truth']} |"
+            )
     return "\n".join([head, rule, *rows])

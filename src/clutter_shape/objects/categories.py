@@ -13,6 +13,12 @@ from typing import Literal
 from clutter_shape.errors import ClutterShapeError
 
 UpRule = Literal["mesh_z", "longest"]
+Symmetry = Literal["none", "box", "axial", "axial_flip"]
+"""A category's symmetry group in its canonical frame (spec section 4, "Pose error"):
+``none``; ``box``: the identity and the three turns by 180 degrees about x, y and z (a box's
+canonical frame has free signs); ``axial``: every rotation about z (bowl and cup: their
+opening tells up from down); ``axial_flip``: every rotation about z and the flip about x
+(can, marker, fruit: up and down look alike). Pose losses and metrics both read it."""
 XRule = Literal["footprint", "handle", "arc"]
 
 
@@ -32,6 +38,8 @@ class Category:
     """How the canonical z axis is found: ``mesh_z`` keeps the model's own up axis
     (YCB scans stand on a turntable, so their z is the natural up); ``longest`` uses
     the principal axis of largest extent (the symmetry axis of a marker)."""
+    symmetry: Symmetry = "none"
+    """The symmetry group the pose metrics and the pose network's loss use (``Symmetry``)."""
     x_axis: XRule = "footprint"
     """How the canonical x axis is found: ``footprint`` takes the long side of the
     tightest rectangle around the footprint; ``handle`` points at the footprint point
@@ -41,17 +49,17 @@ class Category:
 
 
 CATEGORIES: tuple[Category, ...] = (
-    Category("box", symmetric=False, concave=False),
-    Category("tall_box", symmetric=False, concave=False),
-    Category("can", symmetric=True, concave=False),
+    Category("box", symmetric=False, concave=False, symmetry="box"),
+    Category("tall_box", symmetric=False, concave=False, symmetry="box"),
+    Category("can", symmetric=True, concave=False, symmetry="axial_flip"),
     Category("bottle", symmetric=False, concave=False),
-    Category("marker", symmetric=True, concave=False, up="longest"),
+    Category("marker", symmetric=True, concave=False, up="longest", symmetry="axial_flip"),
     Category("banana", symmetric=False, concave=False, x_axis="arc"),
     Category("pear", symmetric=False, concave=False),
-    Category("fruit", symmetric=True, concave=False),
+    Category("fruit", symmetric=True, concave=False, symmetry="axial_flip"),
     Category("mug", symmetric=False, concave=True, x_axis="handle"),
-    Category("bowl", symmetric=True, concave=True),
-    Category("cup", symmetric=True, concave=True),
+    Category("bowl", symmetric=True, concave=True, symmetry="axial"),
+    Category("cup", symmetric=True, concave=True, symmetry="axial"),
 )
 
 CATEGORY_NAMES: tuple[str, ...] = tuple(c.name for c in CATEGORIES)

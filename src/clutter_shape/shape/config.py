@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import Literal
+
+from clutter_shape.config_json import JsonSettings
 
 DeformMode = Literal["full", "scale", "surface", "none"]
 DEFORM_MODES: tuple[DeformMode, ...] = ("full", "scale", "surface", "none")
@@ -51,7 +53,7 @@ class TemplateConfig:
 
 
 @dataclass(frozen=True)
-class RegressorConfig:
+class RegressorConfig(JsonSettings):
     """The 3D-GCN regressor (``shape.regressor``)."""
 
     input_points: int = 256
@@ -72,18 +74,9 @@ class RegressorConfig:
     surface_range: float = 0.5
     """|eps| at most this."""
 
-    def to_json(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_json(cls, data: dict) -> RegressorConfig:
-        known = {f.name for f in fields(cls)}
-        values = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items() if k in known}
-        return cls(**values)
-
 
 @dataclass(frozen=True)
-class ShapeTrainConfig:
+class ShapeTrainConfig(JsonSettings):
     """Training of the regressor on partial instance clouds of simulated scenes."""
 
     epochs: int = 16
@@ -111,9 +104,6 @@ class ShapeTrainConfig:
     """Pose noise: translation (m, std) of the observed points."""
     seed: int = 0
     device: str = "cpu"
-
-    def to_json(self) -> dict:
-        return asdict(self)
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,7 @@ from clutter_shape.objects.categories import CATEGORY_NAMES, category_id
 from clutter_shape.shape.config import DEFORM_MODES, DeformMode, EstimateConfig
 from clutter_shape.shape.deform import deform
 from clutter_shape.shape.model_io import load_shape_model
-from clutter_shape.shape.pose import PoseSource, Segment
+from clutter_shape.shape.pose import FirstEstimate, PoseSource, Segment
 from clutter_shape.shape.refine import refine_parameters, template_fit
 from clutter_shape.shape.samples import fixed_count
 from clutter_shape.shape.surface_fit import fit_surface, mesh_laplacian
@@ -147,19 +147,21 @@ class ShapeEstimator:
         )
 
     def estimate(self, segments: list[Segment], pose_source: PoseSource) -> SceneEstimate:
-        """Objects for the usable segments (renumbered 0..k-1), the others listed as skipped."""
+        """Objects for the usable segments (renumbered 0..k-1), the others listed as skipped.
+        The pose source may fit its poses again with the regressed scale (``refit``)."""
         result = SceneEstimate(objects=[])
-        usable, poses = [], []
         for segment in segments:
             if segment.category not in self.bank:
                 raise ClutterShapeError(f"the shape model has no template for category {segment.category!r}")
+        large = [s for s in segments if len(s.points) >= self.config.min_points]
+        found = dict(zip([s.index for s in large], pose_source.poses(large), strict=True))
+        usable, poses = [], []
+        for segment in segments:
             reason = None
             if len(segment.points) < self.config.min_points:
                 reason = f"fewer than {self.config.min_points} points"
-            else:
-                pose = pose_source.pose(segment)
-                if pose is None:
-                    reason = f"no {pose_source.name} pose"
+            elif found[segment.index] is None:
+                reason = f"no {pose_source.name} pose"
             if reason is not None:
                 result.skipped.append(
                     {
@@ -171,9 +173,14 @@ class ShapeEstimator:
                 )
                 continue
             usable.append(segment)
-            poses.append(pose)
-        canonical = [transform_points(invert_transform(T), s.points) for s, T in zip(usable, poses, strict=True)]
+            poses.append(found[segment.index])
+        canonical = canonical_points(usable, poses)
         scale, surface, keys = self.parameters(usable, canonical)
+        if usable:
+            refitted, scale = pose_source.refit(FirstEstimate(usable, poses, scale, surface, keys))
+            if refitted is not poses:  # an estimated pose, fitted with the scale: canonicalise again
+                poses = refitted
+                canonical = canonical_points(usable, poses)
         for k, (segment, pose, key) in enumerate(zip(usable, poses, keys, strict=True)):
             a = torch.from_numpy(scale[k : k + 1]).float()
             e = torch.from_numpy(surface[k : k + 1]).float()
@@ -207,6 +214,11 @@ class ShapeEstimator:
             )
             result.kept.append(segment.index)
         return result
+
+
+def canonical_points(segments: list[Segment], poses: list[np.ndarray]) -> list[np.ndarray]:
+    """Each segment's observed points in the canonical frame of its pose."""
+    return [transform_points(invert_transform(T), s.points) for s, T in zip(segments, poses, strict=True)]
 
 
 def renumbered(segmentation: Segmentation, kept: list[int]) -> Segmentation:

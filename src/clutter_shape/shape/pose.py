@@ -2,7 +2,7 @@
 
 The paper places estimated shapes with known poses; ``KnownPose`` does that, taking the
 true pose of the ground-truth instance a segment covers. An estimated pose (the next
-step of the project) plugs in as another :class:`PoseSource`.
+step of the project, ``pose.estimate.EstimatedPose``) is another :class:`PoseSource`.
 """
 
 from __future__ import annotations
@@ -29,12 +29,34 @@ class Segment:
     """(n, 3) float world metres."""
 
 
+@dataclass(frozen=True, eq=False)
+class FirstEstimate:
+    """The shape stage's first answer for the segments a pose source posed."""
+
+    segments: list[Segment]
+    poses: list[np.ndarray]
+    """(4, 4) T_world_obj of each segment, as the pose source gave them."""
+    scale: np.ndarray
+    """(k, 3) alpha regressed (and fitted) in those frames."""
+    surface: np.ndarray
+    """(k,) eps."""
+    keys: list[str]
+    """The template each segment was deformed from."""
+
+
 class PoseSource(Protocol):
-    """Gives T_world_obj (4, 4) of a segment, or None when it cannot (the segment is skipped)."""
+    """Gives T_world_obj (4, 4) of each segment, or None when it cannot (the segment is
+    skipped); all of a scene's segments at once, so a network can batch them."""
 
     name: str
 
-    def pose(self, segment: Segment) -> np.ndarray | None: ...
+    def poses(self, segments: list[Segment]) -> list[np.ndarray | None]: ...
+
+    def refit(self, first: FirstEstimate) -> tuple[list[np.ndarray], np.ndarray]:
+        """The poses and (k, 3) alpha again, once the shape stage has regressed its parameters
+        from the first poses: an estimated pose fits both together (``pose.joint_fit``); a
+        known pose returns ``first.poses`` itself and ``first.scale`` unchanged."""
+        ...
 
 
 class KnownPose:
@@ -46,11 +68,17 @@ class KnownPose:
     def __init__(self, scene: SceneData, truth: FusedCloud, min_share: float = 0.5, tolerance: float = 0.003):
         if scene.objects is None:
             raise ClutterShapeError(f"{scene.path}: --pose known needs scene_objects.json (true poses)")
-        self.poses = {obj.inst_id: obj.T_world_obj for obj in scene.objects}
+        self.true_poses = {obj.inst_id: obj.T_world_obj for obj in scene.objects}
         self.truth = truth
         self.tree = cKDTree(truth.points) if len(truth.points) else None
         self.min_share = min_share
         self.tolerance = tolerance
+
+    def poses(self, segments: list[Segment]) -> list[np.ndarray | None]:
+        return [self.pose(segment) for segment in segments]
+
+    def refit(self, first: FirstEstimate) -> tuple[list[np.ndarray], np.ndarray]:
+        return first.poses, first.scale  # the truth needs no fitting
 
     def pose(self, segment: Segment) -> np.ndarray | None:
         if self.tree is None or len(segment.points) == 0:
@@ -64,4 +92,4 @@ class KnownPose:
         best = int(np.argmax(counts))
         if counts[best] < self.min_share * len(segment.points):
             return None
-        return self.poses.get(int(values[best]))  # None for a label scene_objects.json lacks
+        return self.true_poses.get(int(values[best]))  # None for a label scene_objects.json lacks

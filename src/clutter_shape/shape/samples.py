@@ -29,6 +29,9 @@ class ShapeSample:
     """(n, 3) float32 observed points in the instance's canonical frame."""
     truth: np.ndarray
     """(P, 3) float32 points on the complete true surface, canonical frame."""
+    T_world_obj: np.ndarray | None = None
+    """(4, 4) the true pose: the observed points in the world are T_world_obj applied to
+    ``observed`` (what the pose network learns to undo)."""
 
 
 def scene_shape_samples(
@@ -48,7 +51,7 @@ def scene_shape_samples(
         observed = transform_points(invert_transform(obj.T_world_obj), cloud.points[mask]).astype(np.float32)
         truth = shapes[obj.inst_id]
         pick = np.random.default_rng(obj.inst_id).choice(len(truth), min(truth_points, len(truth)), replace=False)
-        samples.append(ShapeSample(scene.name, obj.inst_id, obj.category, observed, truth[pick]))
+        samples.append(ShapeSample(scene.name, obj.inst_id, obj.category, observed, truth[pick], obj.T_world_obj))
     return samples
 
 

@@ -1,0 +1,74 @@
+"""Settings of the pose stage, one dataclass per step (one place per default)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from clutter_shape.config_json import JsonSettings
+from clutter_shape.pose.joint_fit import JointFitConfig
+from clutter_shape.pose.rigid_fit import RansacConfig
+
+
+@dataclass(frozen=True)
+class PoseNetConfig(JsonSettings):
+    """The canonical-coordinate network (``pose.network``)."""
+
+    input_points: int = 256
+    """Observed points the network sees per instance (sampled with repeats when fewer)."""
+    neighbours: int = 10
+    channels: tuple[int, ...] = (48, 48, 96)
+    """Widths of the EdgeConv blocks (DGCNN, Wang et al. 2019). With 10 neighbours a training
+    step of 32 instances takes about 0.4 s on 2 cores, (64, 64, 128) with 16 about 1.3 s."""
+    global_width: int = 384
+    head_width: int = 256
+    category_width: int = 32
+    """Width of the learnt category embedding joined to every point's features."""
+
+
+@dataclass(frozen=True)
+class PoseTrainConfig(JsonSettings):
+    """Training of the canonical-coordinate network on the instances of simulated scenes."""
+
+    epochs: int = 60
+    """The shipped model's run: 44.3% of the validation instances within 10 deg 5 cm from the
+    network alone after 60 epochs, 38.6% after 30 (docs/pose.md)."""
+    batch_size: int = 32
+    learning_rate: float = 2e-3
+    weight_decay: float = 1e-4
+    max_train_scenes: int = 300
+    val_scenes: int = 10
+    min_points: int = 20
+    augment_yaw: bool = True
+    """Turn each instance about the world's vertical by a random angle (the canonical
+    coordinates stay): a pile looks the same turned about gravity, not tilted."""
+    augment_jitter: float = 0.001
+    """Gaussian noise (m) on the observed points."""
+    augment_drop: float = 0.3
+    """Up to this fraction of an instance's points, the ones beyond a random plane, is cut
+    away (a segmentation that misses part of an object, an occluder)."""
+    seed: int = 0
+    device: str = "cpu"
+
+
+@dataclass(frozen=True)
+class PoseEstimateConfig:
+    """How ``EstimatedPose`` turns the network's coordinates into a pose."""
+
+    ransac: RansacConfig = field(default_factory=RansacConfig)
+    network: bool = True
+    """Start the search from the network's pose too, and score every fit by its agreement with
+    the network's coordinates (False: the geometric starts and the fit's score alone)."""
+    agreement: float = 3.0
+    """Weight of that disagreement (cm^2, per point capped at 5 cm) against the fit's score.
+    Chosen on the 20 `data/val` scenes with the shipped network and 64 search points (share
+    within 10 deg 5 cm, ground-truth segments): 52.2% at 1, 52.7% at 3; with 128 points
+    49.5% at 0.2, 50.5% at 1, 51.1% at 3 (docs/pose.md)."""
+    search: JointFitConfig = field(
+        default_factory=lambda: JointFitConfig(steps=15, learning_rate=0.03, scale_prior=0.1, points=64)
+    )
+    """The short fit from every starting rotation (``pose.hypotheses``); the best-scored wins."""
+    joint_fit: JointFitConfig = field(default_factory=JointFitConfig)
+    """The final fit of the winner with the shape stage's alpha (``shape.estimate``)."""
+    min_points: int = 20
+    """Segments with fewer observed points get no pose (``estimate`` skips them)."""
+    seed: int = 0

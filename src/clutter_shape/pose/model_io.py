@@ -1,0 +1,51 @@
+"""Pose model files: weights, configuration and categories, loaded with
+``torch.load(weights_only=True)`` (a model file cannot run code)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from clutter_shape.errors import ClutterShapeError
+from clutter_shape.objects.categories import CATEGORY_NAMES
+from clutter_shape.pose.config import PoseNetConfig
+from clutter_shape.pose.network import CanonicalCoordNet
+from clutter_shape.torch_io import check_device, cpu_state, read_model_file, save_torch
+
+FORMAT = "clutter-shape-pose/1"
+SHIPPED_POSE_MODEL = Path(__file__).parent / "data" / "pose_model.pt"
+"""The model ``estimate --pose estimated`` uses by default (made by ``train pose``)."""
+
+
+@dataclass(frozen=True, eq=False)
+class PoseModel:
+    network: CanonicalCoordNet
+    config: PoseNetConfig
+    training: dict
+
+
+def save_pose_model(path: Path, network: CanonicalCoordNet, config: PoseNetConfig, training: dict) -> None:
+    payload = {
+        "format": FORMAT,
+        "config": config.to_json(),
+        "categories": list(CATEGORY_NAMES),
+        "state_dict": cpu_state(network),
+        "training": training,
+    }
+    save_torch(path, payload)
+
+
+def load_pose_model(path: Path | None = None, device: str = "cpu") -> PoseModel:
+    """The network of a pose model file (default: the shipped one), in eval mode on ``device``."""
+    check_device(device)
+    path = Path(path) if path is not None else SHIPPED_POSE_MODEL
+    payload = read_model_file(path, FORMAT, "pose model")
+    try:
+        config = PoseNetConfig.from_json(payload["config"])
+        network = CanonicalCoordNet(config, len(payload["categories"]))
+        network.load_state_dict(payload["state_dict"])
+    except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as exc:
+        reason = str(exc).splitlines()[0][:200]
+        raise ClutterShapeError(f"pose model {path} does not fit the network: {reason}") from None
+    network.to(device).eval()
+    return PoseModel(network, config, payload.get("training", {}))
