@@ -168,8 +168,8 @@ def test_merging_skips_only_pairs_that_cannot_unite():
     """The merging measures a pair only when its box bounds stay below h, and stops a
     measurement once one side's mean reaches it: the bounds never exceed the chamfer estimate,
     and a stopped measurement is one that would have reached h anyway."""
-    from clutter_shape.geometry.chamfer import chamfer_distance
-    from clutter_shape.segmentation.rgb.merge import box_bounds, box_bounds_each, strided
+    from clutter_shape.geometry.chamfer import chamfer_distance, strided
+    from clutter_shape.segmentation.rgb.merge import box_bounds, box_bounds_each
 
     rng = np.random.default_rng(3)
     sets = [rng.normal(rng.uniform(-0.05, 0.05, 3), 0.01, (int(rng.integers(30, 900)), 3)) for _ in range(12)]

@@ -4,6 +4,8 @@
 from __future__ import annotations
 
 import io
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import torch
@@ -56,3 +58,15 @@ def read_model_file(path: Path, file_format: str, kind: str = "model file") -> d
     if not isinstance(categories, list) or categories != list(CATEGORY_NAMES[: len(categories)]):
         raise ClutterShapeError(f"{path} was trained on other categories: {categories}")
     return payload
+
+
+@contextmanager
+def building_network(path: Path, kind: str) -> Iterator[None]:
+    """Around building a network from a model file's payload: what a payload of another
+    network raises (a missing key, a wrong shape) becomes a one-line ClutterShapeError
+    naming ``kind`` and ``path``."""
+    try:
+        yield
+    except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as exc:
+        reason = str(exc).splitlines()[0][:200]
+        raise ClutterShapeError(f"{kind} {path} does not fit the network: {reason}") from None

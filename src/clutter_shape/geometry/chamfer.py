@@ -21,6 +21,12 @@ def _both_ways(squared_ab, squared_ba):
     return squared_ab.mean(-1) + squared_ba.mean(-1)
 
 
+def strided(points: np.ndarray, samples: int) -> np.ndarray:
+    """The evenly strided subset of ``points`` that a ``samples`` estimate averages over
+    (``samples`` to twice as many points)."""
+    return points[:: max(1, len(points) // samples)]
+
+
 def chamfer_distance(
     a: np.ndarray,
     b: np.ndarray,
@@ -43,7 +49,7 @@ def chamfer_distance(
     tree_a = cKDTree(a) if tree_a is None else tree_a
     tree_b = cKDTree(b) if tree_b is None else tree_b
     if samples is not None:
-        a, b = a[:: max(1, len(a) // samples)], b[:: max(1, len(b) // samples)]
+        a, b = strided(a, samples), strided(b, samples)
     ab, _ = tree_b.query(a, workers=workers)
     if float(np.mean(ab**2)) >= stop_at:
         return np.inf

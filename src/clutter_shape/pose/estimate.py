@@ -36,6 +36,20 @@ def predict_coordinates(
     return points.astype(np.float64), coords.double().cpu().numpy()
 
 
+def network_poses(
+    network: CanonicalCoordNet,
+    clouds: list[np.ndarray],
+    categories: list[int],
+    count: int,
+    config: PoseEstimateConfig,
+    device: str,
+) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
+    """T_world_obj of each cloud from the network's coordinates alone (RANSAC, Umeyama), and
+    the (B, count, 3) points the network saw with their predicted canonical coordinates."""
+    observed, coords = predict_coordinates(network, clouds, categories, count, config.seed, device)
+    return [fit_pose(o, c, config.ransac) for o, c in zip(observed, coords, strict=True)], observed, coords
+
+
 def fit_pose(observed: np.ndarray, canonical: np.ndarray, config: RansacConfig) -> np.ndarray:
     """T_world_obj (4, 4) mapping the predicted ``canonical`` coordinates onto the
     ``observed`` world points ((n, 3) each) by RANSAC around the rigid Umeyama fit."""
@@ -71,39 +85,23 @@ class EstimatedPose:
         config = self.config.joint_fit
         if config.steps == 0:
             return first.poses, first.scale
-        segments, keys, surface = first.segments, first.keys, first.surface
-        poses, scale = list(first.poses), first.scale.copy()
         rng = np.random.default_rng(self.config.seed)
-        for key in dict.fromkeys(keys):
-            rows = [k for k, other in enumerate(keys) if other == key]
-            observed = torch.from_numpy(np.stack([fixed_count(segments[k].points, config.points, rng) for k in rows]))
-            fitted, alpha, _ = fit_pose_and_scale(
-                self.bank,
-                key,
-                observed,
-                torch.from_numpy(np.stack([poses[k] for k in rows])),
-                torch.from_numpy(scale[rows]),
-                torch.from_numpy(surface[rows]),
-                config,
-                self.scale_range,
-            )
-            for row, k in enumerate(rows):
-                poses[k] = fitted[row].numpy()
-                scale[k] = alpha[row].numpy()
-        return poses, scale
-
-    def network_poses(self, segments: list[Segment]) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
-        """T_world_obj of each segment from the network's coordinates alone (RANSAC, Umeyama),
-        and the (B, n, 3) points the network saw with their predicted canonical coordinates."""
-        observed, coords = predict_coordinates(
-            self.model.network,
-            [s.points for s in segments],
-            [category_id(s.category) for s in segments],
-            self.model.config.input_points,
-            self.config.seed,
-            self.device,
+        observed: list[np.ndarray | None] = [None] * len(first.segments)
+        for key in dict.fromkeys(first.keys):  # drawn template by template, as they are fitted
+            for k, other in enumerate(first.keys):
+                if other == key:
+                    observed[k] = fixed_count(first.segments[k].points, config.points, rng)
+        poses, scale, _ = fit_by_template(
+            self.bank,
+            first.keys,
+            observed,  # type: ignore[arg-type]
+            np.stack(first.poses),
+            first.scale,
+            first.surface,
+            config,
+            self.scale_range,
         )
-        return [fit_pose(o, c, self.config.ransac) for o, c in zip(observed, coords, strict=True)], observed, coords
+        return list(poses), scale
 
     def poses(self, segments: list[Segment]) -> list[np.ndarray | None]:
         """T_world_obj of each segment (None below ``config.min_points`` observed points):
@@ -116,7 +114,14 @@ class EstimatedPose:
         chosen = [segments[k] for k in usable]
         network: list[np.ndarray | None] = [None] * len(chosen)
         if self.config.network:
-            network, observed, coords = self.network_poses(chosen)  # type: ignore[assignment]
+            network, observed, coords = network_poses(  # type: ignore[assignment]
+                self.model.network,
+                [s.points for s in chosen],
+                [category_id(s.category) for s in chosen],
+                self.model.config.input_points,
+                self.config,
+                self.device,
+            )
         starts: list[tuple[int, np.ndarray]] = []  # (segment row, T start)
         for row, (segment, start) in enumerate(zip(chosen, network, strict=True)):
             extra = None if start is None else start[None, :3, :3]
@@ -163,24 +168,48 @@ def search(
     seed: int,
 ) -> tuple[list[np.ndarray], np.ndarray]:
     """The fitted pose and score (lower is better) of every start ((segment row, T start)
-    pairs); the starts of one category's template fitted in one batch."""
+    pairs), from the undeformed template of the segment's category."""
     rng = np.random.default_rng(seed)
     sampled = [fixed_count(s.points, config.points, rng) for s in segments]
-    score = np.full(len(starts), np.inf)
-    fitted = [start for _, start in starts]
-    for category in dict.fromkeys(s.category for s in segments):
-        rows = [i for i, (row, _) in enumerate(starts) if segments[row].category == category]
-        observed = torch.from_numpy(np.stack([sampled[starts[i][0]] for i in rows]))
-        poses, _, scores = fit_pose_and_scale(
+    count = len(starts)
+    poses, _, score = fit_by_template(
+        bank,
+        [segments[row].category for row, _ in starts],
+        [sampled[row] for row, _ in starts],
+        np.stack([start for _, start in starts]),
+        np.ones((count, 3)),
+        np.zeros(count),
+        config,
+        scale_range,
+    )
+    return list(poses), score
+
+
+def fit_by_template(
+    bank: TemplateBank,
+    keys: list[str],
+    observed: list[np.ndarray],
+    poses: np.ndarray,
+    scale: np.ndarray,
+    surface: np.ndarray,
+    config: JointFitConfig,
+    scale_range: tuple[float, float],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``pose.joint_fit.fit_pose_and_scale`` of m rows, each of template ``keys[i]`` with its
+    observed points (n, 3), starting pose (4, 4), alpha (3,) and eps: the fitted (m, 4, 4)
+    poses, (m, 3) alpha and (m,) scores, the rows of one template fitted in one batch."""
+    poses, scale, score = poses.copy(), scale.copy(), np.full(len(keys), np.inf)
+    for key in dict.fromkeys(keys):
+        rows = [i for i, other in enumerate(keys) if other == key]
+        fitted, alpha, scores = fit_pose_and_scale(
             bank,
-            category,
-            observed,
-            torch.from_numpy(np.stack([starts[i][1] for i in rows])),
-            torch.ones(len(rows), 3, dtype=torch.float64),
-            torch.zeros(len(rows), dtype=torch.float64),
+            key,
+            torch.from_numpy(np.stack([observed[i] for i in rows])),
+            torch.from_numpy(poses[rows]),
+            torch.from_numpy(scale[rows]),
+            torch.from_numpy(surface[rows]),
             config,
             scale_range,
         )
-        for j, i in enumerate(rows):
-            fitted[i], score[i] = poses[j].numpy(), float(scores[j])
-    return fitted, score
+        poses[rows], scale[rows], score[rows] = fitted.numpy(), alpha.numpy(), scores.numpy()
+    return poses, scale, score

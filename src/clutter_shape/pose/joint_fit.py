@@ -24,6 +24,7 @@ import torch
 
 from clutter_shape.objects.categories import get_category
 from clutter_shape.shape.deform import deform
+from clutter_shape.shape.refine import explained, tied_alpha
 from clutter_shape.shape.regressor import TemplateBank
 
 CM = 100.0
@@ -106,11 +107,7 @@ def fit_pose_and_scale(
     low, high = torch.tensor(scale_range, dtype=torch.float64).log()
 
     def alpha_of(log_alpha: torch.Tensor) -> torch.Tensor:
-        alpha = log_alpha.clamp(low, high).exp()
-        if symmetric:
-            tied = 0.5 * (alpha[:, 0] + alpha[:, 1])
-            alpha = torch.stack([tied, tied, alpha[:, 2]], dim=1)
-        return alpha
+        return tied_alpha(log_alpha.clamp(low, high).exp(), symmetric)
 
     def placed(omega: torch.Tensor, shift: torch.Tensor, log_alpha: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The observed points in the canonical frame and the deformed surface samples, cm."""
@@ -133,11 +130,9 @@ def fit_pose_and_scale(
             optimizer.step()
     with torch.no_grad():
         canonical, samples = placed(omega, shift, log_alpha)
-        squared = squared_distances(canonical, samples).clamp(min=0.0)
-        seen = squared.min(dim=2).values.mean(dim=1)
-        grown = squared.min(dim=1).values.clamp(max=(config.grown_cap * CM) ** 2).mean(dim=1)
+        score = explained(squared_distances(canonical, samples).clamp(min=0.0), config.grown_weight, config.grown_cap)
         fitted = pose.clone()
         u, _, vt = torch.linalg.svd(rotation0 @ axis_angle_matrix(omega))  # back onto SO(3) exactly
         fitted[:, :3, :3] = u @ vt
         fitted[:, :3, 3] = translation0 + shift / 10.0
-        return fitted, alpha_of(log_alpha), seen + config.grown_weight * grown
+        return fitted, alpha_of(log_alpha), score

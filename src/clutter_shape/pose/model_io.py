@@ -6,11 +6,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from clutter_shape.errors import ClutterShapeError
 from clutter_shape.objects.categories import CATEGORY_NAMES
 from clutter_shape.pose.config import PoseNetConfig
 from clutter_shape.pose.network import CanonicalCoordNet
-from clutter_shape.torch_io import check_device, cpu_state, read_model_file, save_torch
+from clutter_shape.torch_io import building_network, check_device, cpu_state, read_model_file, save_torch
 
 FORMAT = "clutter-shape-pose/1"
 SHIPPED_POSE_MODEL = Path(__file__).parent / "data" / "pose_model.pt"
@@ -40,12 +39,9 @@ def load_pose_model(path: Path | None = None, device: str = "cpu") -> PoseModel:
     check_device(device)
     path = Path(path) if path is not None else SHIPPED_POSE_MODEL
     payload = read_model_file(path, FORMAT, "pose model")
-    try:
+    with building_network(path, "pose model"):
         config = PoseNetConfig.from_json(payload["config"])
         network = CanonicalCoordNet(config, len(payload["categories"]))
         network.load_state_dict(payload["state_dict"])
-    except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as exc:
-        reason = str(exc).splitlines()[0][:200]
-        raise ClutterShapeError(f"pose model {path} does not fit the network: {reason}") from None
     network.to(device).eval()
     return PoseModel(network, config, payload.get("training", {}))

@@ -15,7 +15,7 @@ from clutter_shape.errors import ClutterShapeError
 from clutter_shape.geometry.transforms import rotation_z, transform_points
 from clutter_shape.objects.categories import CATEGORY_NAMES, category_id, get_category
 from clutter_shape.pose.config import PoseEstimateConfig, PoseNetConfig, PoseTrainConfig
-from clutter_shape.pose.estimate import fit_pose, predict_coordinates
+from clutter_shape.pose.estimate import network_poses
 from clutter_shape.pose.losses import coordinate_loss
 from clutter_shape.pose.model_io import save_pose_model
 from clutter_shape.pose.network import CanonicalCoordNet
@@ -70,15 +70,8 @@ def validation_poses(
     poses = []
     for start in range(0, len(samples), 64):
         chunk = samples[start : start + 64]
-        observed, coords = predict_coordinates(
-            network,
-            [world_points(s) for s in chunk],
-            [category_id(s.category) for s in chunk],
-            count,
-            estimate.seed,
-            device,
-        )
-        poses.extend(fit_pose(o, c, estimate.ransac) for o, c in zip(observed, coords, strict=True))
+        clouds, categories = [world_points(s) for s in chunk], [category_id(s.category) for s in chunk]
+        poses.extend(network_poses(network, clouds, categories, count, estimate, device)[0])
     return poses
 
 

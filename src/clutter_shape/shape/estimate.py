@@ -176,11 +176,9 @@ class ShapeEstimator:
             poses.append(found[segment.index])
         canonical = canonical_points(usable, poses)
         scale, surface, keys = self.parameters(usable, canonical)
-        if usable:
-            refitted, scale = pose_source.refit(FirstEstimate(usable, poses, scale, surface, keys))
-            if refitted is not poses:  # an estimated pose, fitted with the scale: canonicalise again
-                poses = refitted
-                canonical = canonical_points(usable, poses)
+        if usable:  # an estimated pose is fitted again with the scale (a known one stays)
+            poses, scale = pose_source.refit(FirstEstimate(usable, poses, scale, surface, keys))
+            canonical = canonical_points(usable, poses)
         for k, (segment, pose, key) in enumerate(zip(usable, poses, keys, strict=True)):
             a = torch.from_numpy(scale[k : k + 1]).float()
             e = torch.from_numpy(surface[k : k + 1]).float()

@@ -11,12 +11,11 @@ from pathlib import Path
 
 import torch
 
-from clutter_shape.errors import ClutterShapeError
 from clutter_shape.objects.categories import CATEGORY_NAMES
 from clutter_shape.shape.config import RegressorConfig
 from clutter_shape.shape.regressor import ShapeRegressor, TemplateBank
 from clutter_shape.shape.templates import Template, template_from_key
-from clutter_shape.torch_io import check_device, cpu_state, read_model_file, save_torch
+from clutter_shape.torch_io import building_network, check_device, cpu_state, read_model_file, save_torch
 
 FORMAT = "clutter-shape-shape/1"
 SHIPPED_SHAPE_MODEL = Path(__file__).parent / "data" / "shape_regressor.pt"
@@ -57,7 +56,7 @@ def load_shape_model(path: Path | None = None, device: str = "cpu") -> ShapeMode
     path = Path(path) if path is not None else SHIPPED_SHAPE_MODEL
     payload = read_model_file(path, FORMAT, "shape model")
     categories = payload["categories"]
-    try:
+    with building_network(path, "shape model"):
         config = RegressorConfig.from_json(payload["config"])
         templates = {
             name: template_from_key(name, entry["vertices"].numpy(), entry["faces"].numpy())
@@ -65,9 +64,5 @@ def load_shape_model(path: Path | None = None, device: str = "cpu") -> ShapeMode
         }
         network = ShapeRegressor(config, len(categories))
         network.load_state_dict(payload["state_dict"])
-    except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as exc:
-        raise ClutterShapeError(
-            f"shape model {path} does not fit the network: {str(exc).splitlines()[0][:200]}"
-        ) from None
     network.to(device).eval()
     return ShapeModel(network, templates, config, payload.get("training", {}))

@@ -52,10 +52,7 @@ def refine_parameters(
     generator = torch.Generator().manual_seed(config.seed)
     observed_cm = observed * CM
     for _ in range(config.steps):
-        alpha = log_alpha.exp()
-        if symmetric:
-            tied = 0.5 * (alpha[:, 0] + alpha[:, 1])
-            alpha = torch.stack([tied, tied, alpha[:, 2]], dim=1)
+        alpha = tied_alpha(log_alpha.exp(), symmetric)
         surface_points = deformed_samples(bank, key, alpha, eps, generator) * CM
         fit = torch.cdist(observed_cm, surface_points).square().min(dim=2).values.mean(dim=1)
         prior = (log_alpha - start_log).square().sum(dim=1) + (eps - start_eps).square()
@@ -65,10 +62,7 @@ def refine_parameters(
         optimizer.step()
     with torch.no_grad():
         low, high = torch.tensor(scale_range).log()
-        alpha = log_alpha.clamp(low, high).exp()
-        if symmetric:
-            tied = 0.5 * (alpha[:, 0] + alpha[:, 1])
-            alpha = torch.stack([tied, tied, alpha[:, 2]], dim=1)
+        alpha = tied_alpha(log_alpha.clamp(low, high).exp(), symmetric)
         return alpha.detach(), eps.clamp(-surface_range, surface_range).detach()
 
 
@@ -87,7 +81,22 @@ def template_fit(
     generator = torch.Generator().manual_seed(config.seed)
     with torch.no_grad():
         surface_points = deformed_samples(bank, key, scale, surface, generator) * CM
-        distance = torch.cdist(observed * CM, surface_points).square()
-        seen = distance.min(dim=2).values.mean(dim=1)
-        grown = distance.min(dim=1).values.clamp(max=(config.cap * CM) ** 2).mean(dim=1)
-    return seen + config.weight * grown
+        return explained(torch.cdist(observed * CM, surface_points).square(), config.weight, config.cap)
+
+
+def explained(squared: torch.Tensor, weight: float, cap: float) -> torch.Tensor:
+    """(k,) the score of ``template_fit`` from the squared distances (k, n, S) (cm^2) between
+    the observed points and the surface samples: observed -> surface plus ``weight`` times
+    the surface -> observed distance capped at ``cap`` (m)."""
+    seen = squared.min(dim=2).values.mean(dim=1)
+    grown = squared.min(dim=1).values.clamp(max=(cap * CM) ** 2).mean(dim=1)
+    return seen + weight * grown
+
+
+def tied_alpha(alpha: torch.Tensor, symmetric: bool) -> torch.Tensor:
+    """``alpha`` (k, 3) with alpha_x = alpha_y (their mean) for a rotationally symmetric
+    category, whose x and y are any two directions across its axis."""
+    if not symmetric:
+        return alpha
+    tied = 0.5 * (alpha[:, 0] + alpha[:, 1])
+    return torch.stack([tied, tied, alpha[:, 2]], dim=1)

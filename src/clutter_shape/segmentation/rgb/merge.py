@@ -22,7 +22,7 @@ from scipy.spatial import cKDTree
 
 from clutter_shape.dataset.predictions import Segmentation
 from clutter_shape.dataset.reader import ViewData
-from clutter_shape.geometry.chamfer import chamfer_distance
+from clutter_shape.geometry.chamfer import chamfer_distance, strided
 from clutter_shape.geometry.projection import project_to_view
 from clutter_shape.segmentation.rgb.config import MergeConfig
 from clutter_shape.segmentation.rgb.detect import ViewMasks
@@ -183,12 +183,6 @@ def merge_partitions_at(
         others = others[others != i]
         distance[np.minimum(i, others), np.maximum(i, others)] = distances_from(i, others)
     return results
-
-
-def strided(points: np.ndarray, samples: int) -> np.ndarray:
-    """The evenly strided subset of ``points`` that the merging's chamfer estimate averages
-    over (``samples`` to twice as many points)."""
-    return points[:: max(1, len(points) // samples)]
 
 
 def box_bounds(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
