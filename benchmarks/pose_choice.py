@@ -1,0 +1,116 @@
+"""How the estimated pose's settings score on validation scenes (ground-truth segments):
+the share of instances within each pose threshold, per category, and the time per object.
+
+    python benchmarks/pose_choice.py data/val [--scenes 20] [--model FILE] [--agreement 3]
+        [--search-points 64] [--search-steps 15] [--final-steps 30] [--no-network]
+    python benchmarks/pose_choice.py data/val --perturb 15 2   # the fit alone, from true poses turned and shifted
+
+Each scene's instances come from its ground-truth masks and are estimated as `estimate
+--pose estimated` estimates them (``EstimatedPose`` with the shape stage's templates, then
+``ShapeEstimator``), and scored with the spec's pose error (``evaluation.pose_eval``).
+With ``--perturb DEG CM`` the poses are instead the true ones turned by DEG about a random
+axis and moved by CM in a random direction, so only the final joint fit acts: the fit's
+basin. Use validation splits only: the defaults were chosen this way (docs/pose.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from clutter_shape.dataset.reader import load_scene, scene_dirs
+from clutter_shape.evaluation.pose_eval import METRICS, hits, instance_pose_error
+from clutter_shape.geometry.pointcloud import fuse_scene
+from clutter_shape.pose.config import PoseEstimateConfig
+from clutter_shape.pose.estimate import EstimatedPose
+from clutter_shape.shape.estimate import ShapeEstimator, segmentation_from_truth, segments_of
+from clutter_shape.shape.pose import FirstEstimate, KnownPose, Segment
+
+
+class Perturbed:
+    """True poses turned by ``degrees`` and moved by ``metres``, refitted as estimated ones are."""
+
+    name = "perturbed"
+
+    def __init__(self, known: KnownPose, estimated: EstimatedPose, degrees: float, metres: float, seed: int = 0):
+        self.known, self.estimated = known, estimated
+        self.degrees, self.metres, self.rng = degrees, metres, np.random.default_rng(seed)
+
+    def poses(self, segments: list[Segment]) -> list[np.ndarray | None]:
+        out = []
+        for segment in segments:
+            pose = self.known.pose(segment)
+            if pose is not None:
+                pose = pose.copy()
+                axis, shift = self.rng.normal(size=3), self.rng.normal(size=3)
+                turn = Rotation.from_rotvec(np.radians(self.degrees) * axis / np.linalg.norm(axis))
+                pose[:3, :3] = turn.as_matrix() @ pose[:3, :3]
+                pose[:3, 3] += self.metres * shift / np.linalg.norm(shift)
+            out.append(pose)
+        return out
+
+    def refit(self, first: FirstEstimate) -> tuple[list[np.ndarray], np.ndarray]:
+        return self.estimated.refit(first)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("split", type=Path, help="a validation split")
+    parser.add_argument("--scenes", type=int, default=20)
+    parser.add_argument("--model", type=Path, help="pose model (default: the shipped one)")
+    parser.add_argument("--no-network", action="store_true", help="the geometric starts and the fit's score alone")
+    parser.add_argument("--agreement", type=float)
+    parser.add_argument("--search-points", type=int)
+    parser.add_argument("--search-steps", type=int)
+    parser.add_argument("--final-steps", type=int)
+    parser.add_argument("--perturb", type=float, nargs=2, metavar=("DEG", "CM"))
+    args = parser.parse_args()
+
+    config = PoseEstimateConfig(network=not args.no_network)
+    if args.agreement is not None:
+        config = replace(config, agreement=args.agreement)
+    search = {"points": args.search_points, "steps": args.search_steps}
+    config = replace(config, search=replace(config.search, **{k: v for k, v in search.items() if v is not None}))
+    if args.final_steps is not None:
+        config = replace(config, joint_fit=replace(config.joint_fit, steps=args.final_steps))
+    estimator = ShapeEstimator()
+    estimated = EstimatedPose(args.model, config, "cpu", estimator.fit_bank, estimator.model.config.scale_range)
+    rows, seconds = [], 0.0
+    for scene_dir in scene_dirs(args.split)[: args.scenes]:
+        scene = load_scene(scene_dir)
+        truth = fuse_scene(scene)
+        segments = segments_of(segmentation_from_truth(truth, {o.inst_id: o.category for o in scene.objects}))
+        known = KnownPose(scene, truth)
+        source = estimated
+        if args.perturb is not None:
+            source = Perturbed(known, estimated, args.perturb[0], args.perturb[1] / 100)
+        start = time.perf_counter()
+        result = estimator.estimate(segments, source)
+        seconds += time.perf_counter() - start
+        extents = {o.inst_id: o.extent for o in scene.objects}
+        poses = {o.inst_id: o.T_world_obj for o in scene.objects}
+        for obj, k in zip(result.objects, result.kept, strict=True):
+            true_pose = known.pose(segments[k])
+            inst = next(i for i, pose in poses.items() if pose is true_pose)
+            errors = instance_pose_error(obj.category, obj.T_world_obj, obj.extent, true_pose, extents[inst])
+            rows.append({"category": obj.category, **errors})
+    met = [hits(r) for r in rows]
+    print(f"{args.split}: {len(rows)} instances, {1000 * seconds / max(len(rows), 1):.1f} ms per object (estimation)")
+    print("| category | n | " + " | ".join(METRICS) + " | median deg | median mm |")
+    print("|---" * (len(METRICS) + 5) + "|")
+    names = sorted({r["category"] for r in rows})
+    for name in [*names, "all"]:
+        picked = [i for i, r in enumerate(rows) if name in ("all", r["category"])]
+        shares = " | ".join(f"{100 * np.mean([met[i][m] for i in picked]):.1f}" for m in METRICS)
+        angle = np.median([rows[i]["rotation_deg"] for i in picked])
+        distance = 1000 * np.median([rows[i]["translation_m"] for i in picked])
+        print(f"| {name} | {len(picked)} | {shares} | {angle:.1f} | {distance:.1f} |")
+
+
+if __name__ == "__main__":
+    main()
