@@ -148,7 +148,7 @@ def test_joint_fit_brings_a_perturbed_pose_back():
     start = truth.copy()
     start[:3, :3] = turned("x", 12) @ truth[:3, :3]
     start[:3, 3] += [0.02, 0.0, -0.005]
-    args = (bank, "mug", torch.from_numpy(observed[None]), torch.from_numpy(np.stack([start, start])[:1]))
+    args = (bank, ["mug"], torch.from_numpy(observed[None]), torch.from_numpy(np.stack([start, start])[:1]))
     ones, zero = torch.ones(1, 3, dtype=torch.float64), torch.zeros(1, dtype=torch.float64)
     fitted, alpha, score = fit_pose_and_scale(*args, ones, zero, JointFitConfig(steps=60), shape.config.scale_range)
     _, _, before = fit_pose_and_scale(*args, ones, zero, JointFitConfig(steps=0), shape.config.scale_range)
@@ -156,6 +156,10 @@ def test_joint_fit_brings_a_perturbed_pose_back():
     assert np.linalg.norm(fitted[0, :3, 3].numpy() - truth[:3, 3]) < 0.005
     assert float(score[0]) < float(before[0])
     assert np.allclose(alpha[0].numpy(), [1.1, 1.0, 0.9], atol=0.08)
+    # where the deformation mode holds alpha (--deform none, surface) only the pose moves
+    held, alpha, _ = fit_pose_and_scale(*args, ones, zero, JointFitConfig(steps=60), shape.config.scale_range, False)
+    assert torch.equal(alpha, ones)
+    assert float(rotation_error(held[0, :3, :3].numpy(), truth[:3, :3], "none")) < 12.0
 
 
 def test_network_output_is_per_point_and_moves_with_the_input():

@@ -139,14 +139,14 @@ def test_refinement_fits_the_observed_side(mug):
     seen = truth[:, truth[0, :, 1] < 0][:, :400]  # the half facing the camera
     start = torch.ones(1, 3), torch.zeros(1)
     config = RefineFitConfig(steps=40, learning_rate=0.04, prior=0.1)
-    alpha, eps = refine_parameters(bank, "mug", seen, *start, "full", config, (1 / 3, 3.0), 0.5)
+    alpha, eps = refine_parameters(bank, ["mug"], seen, *start, "full", config, (1 / 3, 3.0), 0.5)
     before = chamfer(SurfaceSampler(torch.from_numpy(mug.faces), 4096)(deform(template, *start)) * 100, truth * 100)
     after = chamfer(SurfaceSampler(torch.from_numpy(mug.faces), 4096)(deform(template, alpha, eps)) * 100, truth * 100)
     assert float(after) < 0.5 * float(before)
     assert float(eps) > 0.05  # the top face grew, as it did in the truth
-    same = refine_parameters(bank, "mug", seen, *start, "full", RefineFitConfig(steps=0), (1 / 3, 3.0), 0.5)
+    same = refine_parameters(bank, ["mug"], seen, *start, "full", RefineFitConfig(steps=0), (1 / 3, 3.0), 0.5)
     assert torch.equal(same[0], start[0]) and torch.equal(same[1], start[1])
-    scale_only = refine_parameters(bank, "mug", seen, *start, "scale", config, (1 / 3, 3.0), 0.5)
+    scale_only = refine_parameters(bank, ["mug"], seen, *start, "scale", config, (1 / 3, 3.0), 0.5)
     assert float(scale_only[1]) == 0.0  # the scale head never touches eps
 
 

@@ -6,3 +6,13 @@ on disk), ``geometry`` (cameras, fused point clouds, projection) and ``cli``.
 """
 
 __version__ = "0.1.0"
+
+
+def __getattr__(name: str):
+    """``from clutter_shape import Pipeline, PipelineConfig`` without importing torch and the
+    models' code for every other use of the package (the CLI's --help, the readers)."""
+    if name in ("Pipeline", "PipelineConfig", "Prediction"):
+        from clutter_shape import pipeline
+
+        return getattr(pipeline, name)
+    raise AttributeError(f"module 'clutter_shape' has no attribute {name!r}")

@@ -11,9 +11,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from clutter_shape.dataset import layout
 from clutter_shape.dataset.predictions import SEGMENTATION, load_segmentation
-from clutter_shape.dataset.reader import load_scene, scene_dirs
+from clutter_shape.dataset.reader import is_scene, load_scene, scene_dirs
 from clutter_shape.dataset.shape_predictions import OBJECTS, save_estimates
 from clutter_shape.errors import ClutterShapeError
 from clutter_shape.pose.config import PoseEstimateConfig
@@ -119,7 +118,7 @@ def _jobs(args: argparse.Namespace) -> list[tuple[Path, Path | None, Path]]:
         raise ClutterShapeError(f"segmentation folder not found: {seg_root}")
     if seg_root is not None and seg_root.resolve() == args.out.resolve():
         raise ClutterShapeError("--out must differ from --segmentation: estimate rewrites the segmentation it writes")
-    if (args.scene / layout.SCENE_CAMERA).is_file():
+    if is_scene(args.scene):
         return [(args.scene, seg_root, args.out)]
     if not args.scene.is_dir():
         raise ClutterShapeError(f"scene folder not found: {args.scene}")

@@ -8,21 +8,23 @@ from pathlib import Path
 
 from clutter_shape.atomic_io import atomic_write
 from clutter_shape.errors import ClutterShapeError
+from clutter_shape.evaluation.box_pr import evaluate_box_split
 from clutter_shape.evaluation.mask_ap import evaluate_view_masks, has_view_masks
 from clutter_shape.evaluation.pose_eval import evaluate_pose_split, has_estimated_poses
 from clutter_shape.evaluation.segmentation_eval import evaluate_segmentation_split
 from clutter_shape.evaluation.shape_eval import evaluate_shape_split, has_estimates
-from clutter_shape.evaluation.tables import chamfer_table, clutter_level, pose_table, segmentation_table
+from clutter_shape.evaluation.tables import box_table, chamfer_table, clutter_level, pose_table, segmentation_table
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
         "evaluate",
-        help="score predictions: the paper's Table II (segmentation AP), Table I (chamfer distance) and pose accuracy",
+        help="score predictions: the paper's Table II (segmentation AP), Table I (chamfer distance), Table III "
+        "(box precision and recall) and pose accuracy",
         description="Score the predictions under each --pred ROOT (one method each; scenes at "
         "ROOT/<split>/<scene> or, for one split, ROOT/<scene>) on the given splits. Prints Table II in "
-        "Markdown, Table I where the predictions hold shape estimates (objects.json), and the pose accuracy where "
-        "those were placed with estimated poses; --json writes every figure.",
+        "Markdown, Tables I and III where the predictions hold shape estimates (objects.json), and the pose accuracy "
+        "where those were placed with estimated poses; --json writes every figure.",
     )
     parser.add_argument("splits", type=Path, nargs="+", help="DATASET/SPLIT folders")
     parser.add_argument("--pred", type=Path, action="append", required=True, help="prediction root (repeatable)")
@@ -45,7 +47,8 @@ def run(args: argparse.Namespace) -> int:
     views: dict[str, dict[str, dict]] = {}
     blind: dict[str, dict[str, dict]] = {}
     poses: dict[str, dict[str, dict]] = {}
-    details: dict[str, dict[str, dict]] = {"segmentation": {}, "shape": {}, "view_masks": {}, "pose": {}}
+    boxes: dict[str, dict[str, dict]] = {}
+    details: dict[str, dict[str, dict]] = {"segmentation": {}, "shape": {}, "view_masks": {}, "pose": {}, "boxes": {}}
     for name, root in zip(names, args.pred, strict=True):
         if not root.is_dir():
             raise ClutterShapeError(f"prediction folder not found: {root}")
@@ -68,6 +71,9 @@ def run(args: argparse.Namespace) -> int:
                 chamfer.setdefault(name, {})[column] = shape.mean
                 chamfer_counts.setdefault(name, {})[column] = (shape.true_positives, shape.ground_truth)
                 details["shape"].setdefault(name, {})[split.name] = {"column": column, **shape.to_json()}
+                box = evaluate_box_split(split, root, progress=not args.quiet)[0.0]
+                boxes.setdefault(name, {})[column] = box.overall
+                details["boxes"].setdefault(name, {})[split.name] = {"column": column, **box.to_json()}
                 if has_estimated_poses(root, split):
                     pose = evaluate_pose_split(split, root, progress=not args.quiet)
                     poses.setdefault(name, {})[column] = pose.to_json()
@@ -86,6 +92,12 @@ def run(args: argparse.Namespace) -> int:
             "(mm^2, over the true positives at IoU >= 0.5; in brackets: true positives / ground truth)\n"
         )
         print(chamfer_table(chamfer, chamfer_counts))
+    if boxes:
+        print(
+            "\nTable III: shape precision and recall at 3D box IoU (%; means over IoU 0.10..0.55, every predicted "
+            "object against every seen ground-truth one)\n"
+        )
+        print(box_table(boxes))
     if poses:
         print(
             "\nPose accuracy of the estimated poses (% of the true positives within each threshold; "

@@ -12,9 +12,11 @@ from collections.abc import Sequence
 
 from clutter_shape import __version__
 from clutter_shape.cli import (
+    demo_cmd,
     estimate_cmd,
     evaluate_cmd,
     library_cmd,
+    predict_cmd,
     preview_cmd,
     segment_cmd,
     simulate_cmd,
@@ -23,7 +25,18 @@ from clutter_shape.cli import (
 )
 from clutter_shape.errors import ClutterShapeError
 
-COMMANDS = (simulate_cmd, segment_cmd, estimate_cmd, evaluate_cmd, train_cmd, templates_cmd, preview_cmd, library_cmd)
+COMMANDS = (
+    simulate_cmd,
+    segment_cmd,
+    estimate_cmd,
+    predict_cmd,
+    evaluate_cmd,
+    train_cmd,
+    templates_cmd,
+    preview_cmd,
+    library_cmd,
+    demo_cmd,
+)
 
 
 class _Parser(argparse.ArgumentParser):

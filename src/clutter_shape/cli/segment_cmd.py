@@ -9,9 +9,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from clutter_shape.dataset import layout
 from clutter_shape.dataset.predictions import SEGMENTATION, Segmentation, save_segmentation, save_view_masks
-from clutter_shape.dataset.reader import SceneData, load_scene, scene_dirs
+from clutter_shape.dataset.reader import SceneData, is_scene, load_scene, scene_dirs
 from clutter_shape.errors import ClutterShapeError
 from clutter_shape.geometry.pointcloud import FusedCloud, fuse_scene
 
@@ -168,7 +167,7 @@ def run(args: argparse.Namespace) -> int:
     scales = None if args.scales is None else _scales(args.scales)  # checked before anything is written
     if args.semantic_weight is not None and not 0.0 <= args.semantic_weight <= 1.0:
         raise ClutterShapeError(f"--semantic-weight must lie in 0..1, not {args.semantic_weight:g}")
-    if (args.scene / layout.SCENE_CAMERA).is_file():
+    if is_scene(args.scene):
         jobs = [(args.scene, args.out)]
     elif args.scene.is_dir():
         jobs = [(s, args.out / s.name) for s in scene_dirs(args.scene)]

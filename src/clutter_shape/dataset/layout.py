@@ -8,6 +8,8 @@ from pathlib import Path
 FORMAT = "clutter-shape/1"
 DATASET_JSON = "dataset.json"
 SCENE_CAMERA = "scene_camera.json"
+CAPTURE = "capture.json"
+"""A capture folder's description (spec section 1b): real RGB-D frames, no ground truth."""
 SCENE_GT = "scene_gt.json"
 SCENE_GT_INFO = "scene_gt_info.json"
 SCENE_OBJECTS = "scene_objects.json"

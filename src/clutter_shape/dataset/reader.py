@@ -38,16 +38,22 @@ class ViewData:
     """Scene-wide instance index of each scene_gt entry. In our layout it is the entry's
     position (every view lists every instance in one order); for plain BOP scenes the
     entries are matched across views by obj_id and world position."""
+    rgb_file: Path | None = None
+    depth_file: Path | None = None
+    """The images' paths where they do not follow the BOP layout (capture folders)."""
 
     @cached_property
     def rgb(self) -> np.ndarray:
         """(h, w, 3) uint8."""
-        for ext in _RGB_EXTENSIONS:
-            path = layout.rgb_path(self.scene_dir, self.view_id, ext)
-            if path.is_file():
-                break
+        if self.rgb_file is not None:
+            path = self.rgb_file
         else:
-            raise ClutterShapeError(f"missing file: {layout.rgb_path(self.scene_dir, self.view_id)}")
+            for ext in _RGB_EXTENSIONS:
+                path = layout.rgb_path(self.scene_dir, self.view_id, ext)
+                if path.is_file():
+                    break
+            else:
+                raise ClutterShapeError(f"missing file: {layout.rgb_path(self.scene_dir, self.view_id)}")
         image = load_image(path)
         if image.ndim == 2:
             image = np.repeat(image[..., None], 3, axis=2)
@@ -58,7 +64,7 @@ class ViewData:
     @cached_property
     def depth(self) -> np.ndarray:
         """(h, w) float64 metres, 0 = no measurement."""
-        path = layout.depth_path(self.scene_dir, self.view_id)
+        path = self.depth_file or layout.depth_path(self.scene_dir, self.view_id)
         raw = load_image(path)
         if raw.ndim != 2:
             raise ClutterShapeError(f"depth image {path} must have one channel, has shape {raw.shape}")
@@ -104,6 +110,9 @@ class SceneData:
     objects: list[InstanceGT] | None
     """None for a plain BOP split without scene_objects.json."""
     seed: int | None = None
+    workspace: tuple[float, float, float, float] | None = None
+    """(xmin, xmax, ymin, ymax) world box (m) the fused cloud is cropped to, for captures
+    (spec section 1b); None: the simulator's workspace (``FusionConfig``)."""
 
     @property
     def name(self) -> str:
@@ -211,11 +220,20 @@ def _image_size(scene: Path, view_id: int) -> tuple[int, int] | None:
     return image.shape[1], image.shape[0]
 
 
+def is_scene(path: Path) -> bool:
+    """Whether ``path`` is one scene (ours, plain BOP or a capture folder), not a split of them."""
+    return (path / layout.SCENE_CAMERA).is_file() or (path / layout.CAPTURE).is_file()
+
+
 def load_scene(path: str | Path) -> SceneData:
-    """Open a scene folder (ours or plain BOP)."""
+    """Open a scene folder (ours, plain BOP, or a capture folder: spec section 1b)."""
     path = Path(path)
     if not path.is_dir():
         raise ClutterShapeError(f"scene folder not found: {path}")
+    if (path / layout.CAPTURE).is_file():
+        from clutter_shape.dataset.capture import load_capture
+
+        return load_capture(path)
     cameras = load_json(path / layout.SCENE_CAMERA)
     if not isinstance(cameras, dict) or not cameras:
         raise ClutterShapeError(f"{path / layout.SCENE_CAMERA}: lists no views")

@@ -51,6 +51,13 @@ class EstimatedObject:
     """Key of the template the deformation applies to (``bottle``, ``bottle.sprayer``); ours,
     beyond the spec, written only when set."""
 
+    @property
+    def mesh(self) -> trimesh.Trimesh | None:
+        """The deformed template as a mesh, world frame (None when read back without it)."""
+        if self.mesh_vertices is None or self.mesh_faces is None:
+            return None
+        return trimesh.Trimesh(self.mesh_vertices, self.mesh_faces, process=False)
+
     def to_json(self) -> dict:
         deformation: dict = {"scale": [float(s) for s in self.scale], "surface": float(self.surface)}
         if self.template:
@@ -87,7 +94,9 @@ def save_estimates(
     for obj in objects:
         with atomic_write(pred_dir / SHAPES_DIR / f"{obj.id}.ply") as handle:
             handle.write(trimesh.PointCloud(obj.shape_points).export(file_type="ply"))
-        mesh = trimesh.Trimesh(obj.mesh_vertices, obj.mesh_faces, process=False)
+        mesh = obj.mesh
+        if mesh is None:
+            raise ValueError(f"object {obj.id} has no mesh to write")
         with atomic_write(pred_dir / MESHES_DIR / f"{obj.id}.ply") as handle:
             handle.write(mesh.export(file_type="ply"))
     save_segmentation(pred_dir, segmentation)

@@ -69,23 +69,43 @@ def chamfer_table(
     return "\n".join([head, rule, *rows])
 
 
+def _split_rows(results: dict[str, dict[str, dict]], names: tuple[str, ...], last: str, cells) -> str:
+    """Markdown with a row per (method, split column) of ``results[method][column]``: the
+    header ``names`` and ``last``, the row's cells from ``cells(result)`` (one string)."""
+    if not results:
+        raise ClutterShapeError("nothing to tabulate")
+    columns = _columns(results)
+    head = "| Method | Split | " + " | ".join(names) + f" | {last} |"
+    rule = "|---|---|" + "---|" * (len(names) + 1)
+    rows = [
+        f"| {method} | {column} | {cells(by_column[column])} |"
+        for method, by_column in results.items()
+        for column in columns
+        if column in by_column
+    ]
+    return "\n".join([head, rule, *rows])
+
+
 def pose_table(results: dict[str, dict[str, dict]]) -> str:
     """Pose accuracy: ``results[method][column]`` = ``PoseAccuracy.to_json()`` -> Markdown,
     a row per (method, column), the shares of true positives with those of all ground truth
     in brackets."""
-    if not results:
-        raise ClutterShapeError("nothing to tabulate")
-    columns = _columns(results)
-    head = "| Method | Split | " + " | ".join(METRICS) + " | TP / GT |"
-    rule = "|---|---|" + "---|" * (len(METRICS) + 1)
-    rows = []
-    for method, by_column in results.items():
-        for column in columns:
-            r = by_column.get(column)
-            if r is None:
-                continue
-            cells = [f"{r['of_true_positives'][m]:.1f} ({r['of_ground_truth'][m]:.1f})" for m in METRICS]
-            rows.append(
-                f"| {method} | {column} | " + " | ".join(cells) + f" | {r['true_positives']} / {r['ground_truth']} |"
-            )
-    return "\n".join([head, rule, *rows])
+
+    def cells(r: dict) -> str:
+        shares = " | ".join(f"{r['of_true_positives'][m]:.1f} ({r['of_ground_truth'][m]:.1f})" for m in METRICS)
+        return f"{shares} | {r['true_positives']} / {r['ground_truth']}"
+
+    return _split_rows(results, METRICS, "TP / GT", cells)
+
+
+BOX_COLUMNS = ("mAP", "mAR", "F1", "AP10", "AP25", "AP50")
+
+
+def box_table(results: dict[str, dict[str, dict]]) -> str:
+    """Table III: ``results[method][column]`` = ``BoxPrecisionRecall.to_json()["overall"]``
+    -> Markdown, a row per (method, column): precision and recall at 3D box IoU (%)."""
+
+    def cells(r: dict) -> str:
+        return " | ".join(f"{r[name]:.2f}" for name in BOX_COLUMNS) + f" | {r['predictions']} / {r['ground_truth']}"
+
+    return _split_rows(results, BOX_COLUMNS, "predictions / GT", cells)

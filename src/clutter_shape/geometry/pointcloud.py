@@ -126,14 +126,18 @@ def voxel_downsample(
 
 
 def fuse_scene(scene: SceneData, config: FusionConfig | None = None, with_labels: bool = True) -> FusedCloud:
-    """The fused observed cloud of a scene, with ground-truth labels when it has masks."""
+    """The fused observed cloud of a scene, with ground-truth labels when it has masks,
+    cropped to the configured workspace or to the scene's own (a capture's)."""
     config = config or FusionConfig()
+    crop_min, crop_max = config.crop_min.copy(), config.crop_max.copy()
+    if scene.workspace is not None:  # a capture's own box (spec section 1b)
+        crop_min[:2], crop_max[:2] = scene.workspace[0::2], scene.workspace[1::2]
     parts = []
     for view in scene.views:
         points, colors, labels = backproject_view(view, with_labels)
-        lower = config.crop_min.copy()
+        lower = crop_min.copy()
         lower[2] = table_cut(points, config)
-        keep = crop(points, lower, config.crop_max)
+        keep = crop(points, lower, crop_max)
         parts.append((points[keep], colors[keep], labels[keep]))
     points = np.concatenate([p[0] for p in parts])
     colors = np.concatenate([p[1] for p in parts])

@@ -100,6 +100,7 @@ class EstimatedPose:
             first.surface,
             config,
             self.scale_range,
+            first.scale_free,
         )
         return list(poses), scale
 
@@ -194,22 +195,23 @@ def fit_by_template(
     surface: np.ndarray,
     config: JointFitConfig,
     scale_range: tuple[float, float],
+    scale_free: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``pose.joint_fit.fit_pose_and_scale`` of m rows, each of template ``keys[i]`` with its
     observed points (n, 3), starting pose (4, 4), alpha (3,) and eps: the fitted (m, 4, 4)
-    poses, (m, 3) alpha and (m,) scores, the rows of one template fitted in one batch."""
-    poses, scale, score = poses.copy(), scale.copy(), np.full(len(keys), np.inf)
-    for key in dict.fromkeys(keys):
-        rows = [i for i, other in enumerate(keys) if other == key]
-        fitted, alpha, scores = fit_pose_and_scale(
-            bank,
-            key,
-            torch.from_numpy(np.stack([observed[i] for i in rows])),
-            torch.from_numpy(poses[rows]),
-            torch.from_numpy(scale[rows]),
-            torch.from_numpy(surface[rows]),
-            config,
-            scale_range,
-        )
-        poses[rows], scale[rows], score[rows] = fitted.numpy(), alpha.numpy(), scores.numpy()
-    return poses, scale, score
+    poses, (m, 3) alpha and (m,) scores, every row in one batch (alpha held where not
+    ``scale_free``)."""
+    if not keys:
+        return poses.copy(), scale.copy(), np.zeros(0)
+    fitted, alpha, scores = fit_pose_and_scale(
+        bank,
+        keys,
+        torch.from_numpy(np.stack(observed)),
+        torch.from_numpy(poses),
+        torch.from_numpy(scale),
+        torch.from_numpy(surface),
+        config,
+        scale_range,
+        scale_free,
+    )
+    return fitted.numpy(), alpha.numpy(), scores.numpy()

@@ -77,37 +77,56 @@ def template_surface(bank: TemplateBank, key: str) -> torch.Tensor:
     return torch.cat([vertices, samples])
 
 
+def template_bases(bank: TemplateBank, keys: list[str], surface: torch.Tensor) -> torch.Tensor:
+    """(k, S, 3) float64: the fixed surface samples of each row's template ``keys[i]``, deformed
+    by its eps ``surface[i]`` with alpha 1 (for a fixed eps, deform(x; alpha, eps) = alpha *
+    deform(x; 1, eps)). Every template has the same S samples, so rows of any templates stack."""
+    rows_of: dict[str, list[int]] = {}
+    for i, key in enumerate(keys):
+        rows_of.setdefault(key, []).append(i)
+    bases: list[torch.Tensor | None] = [None] * len(keys)
+    for key, rows in rows_of.items():
+        template, count = template_surface(bank, key), len(bank.vertices[key])
+        ones = torch.ones(len(rows), 3, dtype=torch.float64)
+        deformed = deform(template, ones, surface[rows].double())[:, count:]
+        for j, row in enumerate(rows):
+            bases[row] = deformed[j]
+    return torch.stack(bases)  # type: ignore[arg-type]
+
+
 def fit_pose_and_scale(
     bank: TemplateBank,
-    key: str,
+    keys: list[str],
     observed: torch.Tensor,
     pose: torch.Tensor,
     scale: torch.Tensor,
     surface: torch.Tensor,
     config: JointFitConfig,
     scale_range: tuple[float, float],
+    scale_free: bool = True,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Fitted (k, 4, 4) T_world_obj, (k, 3) alpha and (k,) score of k fits of template ``key``.
+    """Fitted (k, 4, 4) T_world_obj, (k, 3) alpha and (k,) score of k fits, row i of template
+    ``keys[i]``, all in one batch (each step's cost is mostly fixed, so one batch of every
+    template's rows is several times faster than a batch per template; Adam acts per element,
+    so the rows do not interact).
 
     observed : (k, n, 3) world points; pose : (k, 4, 4) starts; scale, surface : alpha (k, 3)
-    and eps (k,) to start from, eps held fixed.
+    and eps (k,) to start from, eps held fixed, and alpha too unless ``scale_free``.
     """
     observed, pose = observed.double(), pose.double()
     rotation0, translation0 = pose[:, :3, :3], pose[:, :3, 3]
     start_log = scale.double().log()
     omega = torch.zeros_like(translation0).requires_grad_(True)
     shift = torch.zeros_like(translation0).requires_grad_(True)  # dm, world frame
-    log_alpha = start_log.clone().requires_grad_(True)
-    template = template_surface(bank, key)
-    count = len(bank.vertices[key])
-    ones = torch.ones(len(pose), 3, dtype=torch.float64)
-    with torch.no_grad():  # for a fixed eps, deform(x; alpha, eps) = alpha * deform(x; 1, eps)
-        base = deform(template, ones, surface.double())[:, count:]
-    symmetric = get_category(bank.category_of(key)).symmetric
+    log_alpha = start_log.clone().requires_grad_(scale_free)
+    with torch.no_grad():
+        base = template_bases(bank, keys, surface)
+    symmetric = torch.tensor([get_category(bank.category_of(key)).symmetric for key in keys])
     low, high = torch.tensor(scale_range, dtype=torch.float64).log()
 
     def alpha_of(log_alpha: torch.Tensor) -> torch.Tensor:
-        return tied_alpha(log_alpha.clamp(low, high).exp(), symmetric)
+        alpha = log_alpha.clamp(low, high).exp()
+        return torch.where(symmetric[:, None], tied_alpha(alpha, True), alpha)
 
     def placed(omega: torch.Tensor, shift: torch.Tensor, log_alpha: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The observed points in the canonical frame and the deformed surface samples, cm."""
@@ -116,7 +135,8 @@ def fit_pose_and_scale(
         return canonical * CM, alpha_of(log_alpha)[:, None, :] * base * CM
 
     if config.steps:
-        optimizer = torch.optim.Adam([omega, shift, log_alpha], lr=config.learning_rate)
+        free = [omega, shift, log_alpha] if scale_free else [omega, shift]
+        optimizer = torch.optim.Adam(free, lr=config.learning_rate)
         for _ in range(config.steps):
             canonical, samples = placed(omega, shift, log_alpha)
             with torch.no_grad():  # the nearest sample of each point; the gradient flows through the pair

@@ -50,20 +50,29 @@ class SurfaceSampler:
         generator = torch.Generator().manual_seed(seed)
         self.faces = faces.long()
         self.count = count
-        self.barycentric, self.pick = self._draw(count, generator)
+        self.barycentric, self.pick = self.draw(count, generator)
 
     @staticmethod
-    def _draw(count: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    def draw(count: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        """Fresh (count, 3) barycentric coordinates and (count,) face picks from ``generator``."""
         r1 = torch.rand(count, generator=generator, dtype=torch.float64).sqrt()
         r2 = torch.rand(count, generator=generator, dtype=torch.float64)
         barycentric = torch.stack([1 - r1, r1 * (1 - r2), r1 * r2], dim=1)
         return barycentric, torch.rand(count, generator=generator, dtype=torch.float64)
 
-    def __call__(self, vertices: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-        """(B, count, 3) samples on the meshes (B, V, 3); ``generator`` draws fresh samples."""
+    def __call__(
+        self,
+        vertices: torch.Tensor,
+        generator: torch.Generator | None = None,
+        draw: tuple[torch.Tensor, torch.Tensor] | None = None,
+    ) -> torch.Tensor:
+        """(B, count, 3) samples on the meshes (B, V, 3); ``generator`` draws fresh samples,
+        ``draw`` (from ``SurfaceSampler.draw``) places given ones (one draw for several meshes)."""
         barycentric, pick = self.barycentric, self.pick
-        if generator is not None:
-            barycentric, pick = self._draw(self.count, generator)
+        if draw is not None:
+            barycentric, pick = draw
+        elif generator is not None:
+            barycentric, pick = self.draw(self.count, generator)
         barycentric = barycentric.to(vertices)
         triangles = vertices[:, self.faces]  # (B, F, 3, 3)
         with torch.no_grad():

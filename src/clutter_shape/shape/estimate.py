@@ -114,22 +114,20 @@ class ShapeEstimator:
         with torch.no_grad():
             outputs = self.model.network(observed_t, template, category)
         scale, surface = outputs[self.mode]
+        scale, surface = refine_parameters(
+            self.fit_bank,
+            keys,
+            observed_t,
+            scale,
+            surface,
+            self.mode,
+            self.config.refine,
+            self.model.config.scale_range,
+            self.model.config.surface_range,
+        )
         fit = torch.zeros(len(rows), device=self.device)
         for key in dict.fromkeys(keys):
             group = torch.tensor([r for r, k in enumerate(keys) if k == key], device=self.device)
-            if self.config.refine.steps:
-                fitted = refine_parameters(
-                    self.fit_bank,
-                    key,
-                    observed_t[group],
-                    scale[group],
-                    surface[group],
-                    self.mode,
-                    self.config.refine,
-                    self.model.config.scale_range,
-                    self.model.config.surface_range,
-                )
-                scale, surface = scale.index_put((group,), fitted[0]), surface.index_put((group,), fitted[1])
             if len(self._candidates(self.bank.category_of(key))) > 1:
                 score = template_fit(
                     self.fit_bank, key, observed_t[group], scale[group], surface[group], self.config.choice
@@ -177,7 +175,8 @@ class ShapeEstimator:
         canonical = canonical_points(usable, poses)
         scale, surface, keys = self.parameters(usable, canonical)
         if usable:  # an estimated pose is fitted again with the scale (a known one stays)
-            poses, scale = pose_source.refit(FirstEstimate(usable, poses, scale, surface, keys))
+            scale_free = self.mode in ("full", "scale")
+            poses, scale = pose_source.refit(FirstEstimate(usable, poses, scale, surface, keys, scale_free))
             canonical = canonical_points(usable, poses)
         for k, (segment, pose, key) in enumerate(zip(usable, poses, keys, strict=True)):
             a = torch.from_numpy(scale[k : k + 1]).float()

@@ -42,6 +42,9 @@ class FirstEstimate:
     """(k,) eps."""
     keys: list[str]
     """The template each segment was deformed from."""
+    scale_free: bool = True
+    """Whether a refit may change alpha: not where the deformation mode holds it at 1
+    (``--deform none`` or ``surface``), so only the pose moves."""
 
 
 class PoseSource(Protocol):

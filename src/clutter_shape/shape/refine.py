@@ -21,6 +21,7 @@ import torch
 
 from clutter_shape.objects.categories import get_category
 from clutter_shape.shape.config import DeformMode, RefineFitConfig, TemplateChoiceConfig
+from clutter_shape.shape.deform import SurfaceSampler
 from clutter_shape.shape.regressor import TemplateBank, deformed_samples
 
 CM = 100.0
@@ -28,7 +29,7 @@ CM = 100.0
 
 def refine_parameters(
     bank: TemplateBank,
-    key: str,
+    keys: list[str],
     observed: torch.Tensor,
     scale: torch.Tensor,
     surface: torch.Tensor,
@@ -37,9 +38,12 @@ def refine_parameters(
     scale_range: tuple[float, float],
     surface_range: float,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Refined (k, 3) alpha and (k,) eps for k instances fitted with template ``key``.
+    """Refined (k, 3) alpha and (k,) eps for k instances, row i fitted with template ``keys[i]``.
 
-    observed : (k, n, 3) observed points in the canonical frames (metres).
+    observed : (k, n, 3) observed points in the canonical frames (metres). Every row is fitted
+    in one batch: the templates' samplers draw the same count from one stream, so each step
+    places the same random samples on every template and the rows do not interact (Adam acts
+    per element), as if each template's rows were fitted alone.
     """
     if mode == "none" or config.steps == 0:
         return scale, surface
@@ -48,12 +52,20 @@ def refine_parameters(
     eps = start_eps.clone().requires_grad_(mode in ("full", "surface"))
     free = [p for p in (log_alpha, eps) if p.requires_grad]
     optimizer = torch.optim.Adam(free, lr=config.learning_rate)
-    symmetric = get_category(bank.category_of(key)).symmetric
+    symmetric = torch.tensor([get_category(bank.category_of(key)).symmetric for key in keys], device=scale.device)
+    groups: dict[str, list[int]] = {}
+    for row, key in enumerate(keys):
+        groups.setdefault(key, []).append(row)
+    order = torch.tensor([row for rows in groups.values() for row in rows], device=scale.device)
+    restore = torch.argsort(order)
     generator = torch.Generator().manual_seed(config.seed)
+    count = bank.samplers[keys[0]].count
     observed_cm = observed * CM
     for _ in range(config.steps):
-        alpha = tied_alpha(log_alpha.exp(), symmetric)
-        surface_points = deformed_samples(bank, key, alpha, eps, generator) * CM
+        alpha = torch.where(symmetric[:, None], tied_alpha(log_alpha.exp(), True), log_alpha.exp())
+        draw = SurfaceSampler.draw(count, generator)
+        parts = [deformed_samples(bank, key, alpha[rows], eps[rows], draw=draw) for key, rows in groups.items()]
+        surface_points = torch.cat(parts)[restore] * CM
         fit = torch.cdist(observed_cm, surface_points).square().min(dim=2).values.mean(dim=1)
         prior = (log_alpha - start_log).square().sum(dim=1) + (eps - start_eps).square()
         loss = (fit + config.prior * prior).sum()
@@ -62,7 +74,8 @@ def refine_parameters(
         optimizer.step()
     with torch.no_grad():
         low, high = torch.tensor(scale_range).log()
-        alpha = tied_alpha(log_alpha.clamp(low, high).exp(), symmetric)
+        alpha = log_alpha.clamp(low, high).exp()
+        alpha = torch.where(symmetric[:, None], tied_alpha(alpha, True), alpha)
         return alpha.detach(), eps.clamp(-surface_range, surface_range).detach()
 
 

@@ -145,7 +145,9 @@ def deformed_samples(
     scale: torch.Tensor,
     surface: torch.Tensor,
     generator: torch.Generator | None = None,
+    draw: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> torch.Tensor:
-    """(B, count, 3) points uniform on the template ``key`` deformed by each item's parameters."""
+    """(B, count, 3) points uniform on the template ``key`` deformed by each item's parameters
+    (fresh ones from ``generator``, or the given ``draw``: ``SurfaceSampler.__call__``)."""
     vertices = deform(bank.vertices[key].to(scale), scale, surface)
-    return bank.samplers[key](vertices, generator)
+    return bank.samplers[key](vertices, generator, draw)
