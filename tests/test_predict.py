@@ -130,7 +130,9 @@ def test_the_python_api_returns_what_predict_writes(ten_object_scene: Path, pred
     "extra, message",
     [
         (["--min-score", "1.5"], "--min-score must lie in 0..1"),
-        (["--pose", "known", "--pose-model", "x.pt"], "--pose-model applies to --pose estimated only"),
+        (["--pose", "known", "--pose-model", "x.pt"], "--pose-model applies to --pose estimated"),
+        (["--method", "direct", "--pose", "known"], "--method direct regresses its own poses"),
+        (["--direct-model", "x.pt"], "--direct-model applies to --method direct only"),
         (["--shape-model", "missing.pt"], "--shape-model: model file not found"),
     ],
 )

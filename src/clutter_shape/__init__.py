@@ -1,8 +1,10 @@
 """clutter-shape: category-level shape estimation for densely cluttered objects.
 
-The stages live in one package each: ``objects`` (the object library), ``sim``
-(PyBullet clutter scenes and the camera rig), ``dataset`` (the BOP-compatible files
-on disk), ``geometry`` (cameras, fused point clouds, projection) and ``cli``.
+The stages live in one package each: ``objects`` (the object library), ``sim`` (PyBullet
+clutter scenes and the camera rig), ``dataset`` (the BOP-compatible files on disk and
+capture folders), ``geometry`` (cameras, fused point clouds, projection, box IoU),
+``segmentation``, ``pose``, ``shape``, ``evaluation``, ``report`` and ``cli``;
+``pipeline.Pipeline`` runs them end to end (``from clutter_shape import Pipeline``).
 """
 
 __version__ = "0.1.0"

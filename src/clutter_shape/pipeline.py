@@ -31,12 +31,17 @@ from clutter_shape.errors import ClutterShapeError
 from clutter_shape.geometry.pointcloud import FusedCloud, fuse_scene
 
 PoseMode = Literal["estimated", "known"]
+Method = Literal["ours", "direct"]
 
 
 @dataclass(frozen=True)
 class PipelineConfig:
     """What ``Pipeline`` runs, and which instances it keeps."""
 
+    method: Method = "ours"
+    """``ours``: each instance's pose, then the category template deformed and fitted to its
+    points; ``direct``: the FS-Net-style baseline of Table III, pose and size regressed in one
+    step and the template stretched to that size (``pose.direct``; estimated poses only)."""
     pose: PoseMode = "estimated"
     """``estimated``: from each instance's points and category alone (``pose.EstimatedPose``);
     ``known``: the true pose from scene_objects.json (the paper's protocol; simulated scenes only)."""
@@ -56,6 +61,8 @@ class PipelineConfig:
     """The point model the fused model was trained with (default: the shipped one)."""
     shape_model: Path | None = None
     pose_model: Path | None = None
+    direct_model: Path | None = None
+    """The baseline's model, with ``method="direct"`` (default: the shipped one)."""
 
 
 @dataclass(eq=False)
@@ -106,13 +113,21 @@ class Pipeline:
         self.config = config = config or PipelineConfig()
         if config.pose not in ("estimated", "known"):
             raise ClutterShapeError(f"pose must be 'estimated' or 'known', not {config.pose!r}")
+        if config.method not in ("ours", "direct"):
+            raise ClutterShapeError(f"method must be 'ours' or 'direct', not {config.method!r}")
+        if config.method == "direct" and config.pose == "known":
+            raise ClutterShapeError("the direct baseline regresses its own poses: it has no known-pose mode")
         for name in ("min_score", "single_view_min_score"):
             if not 0.0 <= getattr(config, name) <= 1.0:  # nan too
                 raise ClutterShapeError(f"{name} must lie in 0..1, not {getattr(config, name)}")
         self.segmenter = FusedSegmenter(config.segmentation_model, config.device, point_model=config.point_model)
         self.shape = ShapeEstimator(config.shape_model, device=config.device)
-        self.estimated = None
-        if config.pose == "estimated":
+        self.estimated = self.direct = None
+        if config.method == "direct":
+            from clutter_shape.pose.direct import SHIPPED_DIRECT_MODEL, DirectEstimator
+
+            self.direct = DirectEstimator(config.direct_model, self.shape.bank, config.device)
+        elif config.pose == "estimated":
             bank, scale_range = self.shape.fit_bank, self.shape.model.config.scale_range
             self.estimated = EstimatedPose(config.pose_model, None, config.device, bank, scale_range)
         models = {
@@ -122,8 +137,11 @@ class Pipeline:
         }
         if self.estimated is not None:
             models["pose_model"] = Path(config.pose_model or SHIPPED_POSE_MODEL)
+        if self.direct is not None:
+            models["direct_model"] = Path(config.direct_model or SHIPPED_DIRECT_MODEL)
         self.method: dict = {
             "pipeline": "predict",
+            "method": config.method,
             "segmentation": "fused",
             "pose": config.pose,
             "min_score": config.min_score,
@@ -138,7 +156,7 @@ class Pipeline:
     def predict(self, scene: SceneData | str | Path) -> Prediction:
         """The objects of one scene (a scene folder or a loaded ``SceneData``)."""
         from clutter_shape.segmentation.rgb.detect import mask_set
-        from clutter_shape.shape.estimate import renumbered, segments_of
+        from clutter_shape.shape.estimate import renumbered, segments_of, skip_record
         from clutter_shape.shape.pose import KnownPose
 
         seconds: dict[str, float] = {}
@@ -163,23 +181,20 @@ class Pipeline:
         name = "single_view_min_score" if single else "min_score"
         kept = [s for s in segments if s.score >= threshold]
         skipped = [
-            {
-                "segment": s.index,
-                "category": s.category,
-                "num_points": len(s.points),
-                "reason": f"score {s.score:.3f} below {name} {threshold:g}",
-            }
-            for s in segments
-            if s.score < threshold
+            skip_record(s, f"score {s.score:.3f} below {name} {threshold:g}") for s in segments if s.score < threshold
         ]
-        source = KnownPose(scene, cloud) if known else self.estimated
-        result = self.shape.estimate(kept, source)  # type: ignore[arg-type]
+        if self.direct is not None:
+            objects, order, left = self.direct.estimate(kept)
+        else:
+            source = KnownPose(scene, cloud) if known else self.estimated
+            result = self.shape.estimate(kept, source)  # type: ignore[arg-type]
+            objects, order, left = result.objects, result.kept, result.skipped
         seconds["shape"] = time.perf_counter() - start
         return Prediction(
             scene=scene.name,
-            objects=result.objects,
-            segmentation=renumbered(segmentation, result.kept),
-            skipped=sorted(skipped + result.skipped, key=lambda s: s["segment"]),
+            objects=objects,
+            segmentation=renumbered(segmentation, order),
+            skipped=sorted(skipped + left, key=lambda s: s["segment"]),
             view_masks=mask_set(masks),
             method=self.method,
             seconds=seconds,

@@ -26,13 +26,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("scene", type=Path, help="scene folder, or a split folder of scenes")
     parser.add_argument("--out", type=Path, required=True, help="prediction folder")
-    parser.add_argument(
-        "--pose",
-        choices=("estimated", "known"),
-        default=defaults.pose,
-        help="estimated: from each instance's points and category alone (default); known: the true pose from "
-        "scene_objects.json (the paper's protocol)",
-    )
+    choices = {
+        "--pose": (
+            ("estimated", "known"),
+            defaults.pose,
+            "estimated: from each instance's points and category alone (default); known: the true pose from "
+            "scene_objects.json (the paper's protocol)",
+        ),
+        "--method": (
+            ("ours", "direct"),
+            defaults.method,
+            "ours: estimated pose, then the deformed and fitted template (default); direct: the FS-Net-style "
+            "baseline of Table III, pose and size regressed directly, the template stretched to that size",
+        ),
+    }
+    for flag, (options, default, text) in choices.items():
+        parser.add_argument(flag, choices=options, default=default, help=text)
     parser.add_argument(
         "--min-score",
         type=float,
@@ -45,6 +54,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--point-model", type=Path, help="the point model the fused model was trained with")
     parser.add_argument("--shape-model", type=Path, help="shape model (default: shipped)")
     parser.add_argument("--pose-model", type=Path, help="pose model, with --pose estimated (default: shipped)")
+    parser.add_argument(
+        "--direct-model", type=Path, help="the baseline's model, with --method direct (default: shipped)"
+    )
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--quiet", action="store_true", help="no progress bar or stage times")
     parser.set_defaults(run=run)
@@ -65,8 +77,12 @@ def _jobs(scene: Path, out: Path) -> list[tuple[Path, Path]]:
 def run(args: argparse.Namespace) -> int:
     from clutter_shape.pipeline import Pipeline, PipelineConfig
 
-    if args.pose_model is not None and args.pose != "estimated":
-        raise ClutterShapeError("--pose-model applies to --pose estimated only")
+    if args.pose_model is not None and (args.pose != "estimated" or args.method != "ours"):
+        raise ClutterShapeError("--pose-model applies to --pose estimated with --method ours only")
+    if args.direct_model is not None and args.method != "direct":
+        raise ClutterShapeError("--direct-model applies to --method direct only")
+    if args.method == "direct" and args.pose == "known":
+        raise ClutterShapeError("--method direct regresses its own poses: it has no --pose known")
     if not 0.0 <= args.min_score <= 1.0:
         raise ClutterShapeError(f"--min-score must lie in 0..1, not {args.min_score}")
     for flag, path in (
@@ -74,12 +90,14 @@ def run(args: argparse.Namespace) -> int:
         ("--point-model", args.point_model),
         ("--shape-model", args.shape_model),
         ("--pose-model", args.pose_model),
+        ("--direct-model", args.direct_model),
     ):
         if path is not None and not path.is_file():
             raise ClutterShapeError(f"{flag}: model file not found: {path}")
     single = is_scene(args.scene)
     jobs = _jobs(args.scene, args.out)
     config = PipelineConfig(
+        method=args.method,
         pose=args.pose,
         min_score=args.min_score,
         device=args.device,
@@ -87,6 +105,7 @@ def run(args: argparse.Namespace) -> int:
         point_model=args.point_model,
         shape_model=args.shape_model,
         pose_model=args.pose_model,
+        direct_model=args.direct_model,
     )
     pipeline = Pipeline(config)
     totals: dict[str, float] = {}

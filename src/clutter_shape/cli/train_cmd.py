@@ -1,4 +1,5 @@
-"""``clutter-shape train segmentation|shape|pose``: train a segmentation, shape or pose model."""
+"""``clutter-shape train segmentation|shape|pose|direct-pose``: train a segmentation, shape or pose
+model, or the FS-Net-style baseline of Table III."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ from pathlib import Path
 from typing import TypeVar
 
 from clutter_shape.errors import ClutterShapeError
-from clutter_shape.pose.config import PoseTrainConfig
+from clutter_shape.pose.config import DIRECT_TRAIN, PoseTrainConfig
 from clutter_shape.segmentation.config import TrainConfig
 from clutter_shape.segmentation.fused.config import CONTEXTS, FusionConfig
 from clutter_shape.segmentation.rgb.config import ImageTrainConfig
@@ -20,12 +21,16 @@ Config = TypeVar("Config", TrainConfig, ShapeTrainConfig, ImageTrainConfig, Pose
 def add_parser(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
         "train",
-        help="train a segmentation, shape or pose model on a simulated dataset",
+        help="train a segmentation, shape or pose model (or the direct pose-and-size baseline) on a simulated dataset",
         description="Train on DATASET/train, validate on DATASET/val after every epoch (segmentation: mAP; "
-        "shape: chamfer distance; pose: the share within 10 deg 5 cm), write MODEL. "
+        "shape: chamfer distance; pose, direct-pose: the share within 10 deg 5 cm), write MODEL. "
         "A checkpoint beside MODEL is written every epoch; rerunning the same command resumes from it.",
     )
-    parser.add_argument("task", choices=("segmentation", "shape", "pose"), help="what to train")
+    parser.add_argument(
+        "task",
+        choices=("segmentation", "shape", "pose", "direct-pose"),
+        help="what to train (direct-pose: the FS-Net-style baseline, pose and size regressed directly)",
+    )
     parser.add_argument("dataset", type=Path, help="dataset folder with train and val splits")
     parser.add_argument(
         "--method",
@@ -35,11 +40,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "point features of a point model (--point-model)",
     )
     parser.add_argument("--out", type=Path, required=True, help="model file to write (.pt)")
-    configs = (TrainConfig(), ImageTrainConfig(), ShapeTrainConfig(), PoseTrainConfig())
+    configs = (TrainConfig(), ImageTrainConfig(), ShapeTrainConfig(), PoseTrainConfig(), DIRECT_TRAIN)
 
     def defaults(name: str) -> str:
-        point, rgb, shape, pose = (getattr(c, name) for c in configs)
-        return f"default {point} (segmentation, point) / {rgb} (segmentation, rgb) / {shape} (shape) / {pose} (pose)"
+        point, rgb, shape, pose, direct = (getattr(c, name) for c in configs)
+        return (
+            f"default {point} (segmentation, point) / {rgb} (segmentation, rgb) / {shape} (shape) / {pose} (pose) / "
+            f"{direct} (direct-pose)"
+        )
 
     parser.add_argument("--epochs", type=int, help=defaults("epochs"))
     parser.add_argument("--scenes", type=int, help="training scenes used at most, " + defaults("max_train_scenes"))
@@ -194,10 +202,10 @@ def run(args: argparse.Namespace) -> int:
     for option, given in (("--refine-also", bool(args.refine_also)), ("--no-compile", args.compile is not None)):
         if given and (args.task, args.method) != ("segmentation", "point"):
             raise ClutterShapeError(f"{option} applies to segmentation with --method point only")
-    if args.task in ("shape", "pose"):
+    if args.task in ("shape", "pose", "direct-pose"):
         if args.tune_also:
             raise ClutterShapeError(f"--tune-also applies to segmentation only ({args.task} has nothing to tune)")
-        if args.templates is not None and args.task == "pose":
+        if args.templates is not None and args.task != "shape":
             raise ClutterShapeError("--templates applies to shape only")
         return _train_shape(args) if args.task == "shape" else _train_pose(args)
     if args.method in ("rgb", "fused"):
@@ -233,15 +241,20 @@ def _train_shape(args: argparse.Namespace) -> int:
 
 
 def _train_pose(args: argparse.Namespace) -> int:
-    from clutter_shape.pose.train import train_pose
-
-    config = _with_options(PoseTrainConfig(), args)
-    training = train_pose(args.dataset, args.out, config, progress=not args.quiet)
+    """``train pose`` (the canonical-coordinate network) or ``train direct-pose`` (the baseline)."""
+    direct = args.task == "direct-pose"
+    if direct:
+        from clutter_shape.pose.direct_train import train_direct as trainer
+    else:
+        from clutter_shape.pose.train import train_pose as trainer
+    config = _with_options(DIRECT_TRAIN if direct else PoseTrainConfig(), args)
+    training = trainer(args.dataset, args.out, config, progress=not args.quiet)
     final = training["final_val"]
+    size = f", size error {final['size_mm']:.1f} mm" if direct else ""
     print(
         f"{args.out}: {training['train_instances']} instances of {training['train_scenes']} scenes, "
         f"{len(training['history'])} epochs in {training['seconds'] / 60:.1f} min; val {final['10deg5cm']:.1f}% "
-        f"within 10 deg 5 cm, {final['5deg2cm']:.1f}% within 5 deg 2 cm"
+        f"within 10 deg 5 cm, {final['5deg2cm']:.1f}% within 5 deg 2 cm, median {final['rotation_deg']:.1f} deg{size}"
     )
     return 0
 

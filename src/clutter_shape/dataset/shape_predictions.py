@@ -51,6 +51,38 @@ class EstimatedObject:
     """Key of the template the deformation applies to (``bottle``, ``bottle.sprayer``); ours,
     beyond the spec, written only when set."""
 
+    @classmethod
+    def placed(
+        cls,
+        id: int,
+        segment,
+        pose: np.ndarray,
+        vertices: np.ndarray,
+        faces: np.ndarray,
+        samples: np.ndarray,
+        scale: np.ndarray,
+        surface: float,
+        template: str,
+    ) -> EstimatedObject:
+        """The object of a segment (its category, score and points) whose canonical-frame
+        ``vertices`` (V, 3) and surface ``samples`` (P, 3) stand at ``pose`` (4, 4)."""
+        from clutter_shape.geometry.transforms import transform_points
+
+        return cls(
+            id=id,
+            category=segment.category,
+            score=segment.score,
+            num_points=len(segment.points),
+            T_world_obj=pose,
+            extent=vertices.max(axis=0) - vertices.min(axis=0),
+            scale=tuple(float(v) for v in scale),  # type: ignore[arg-type]
+            surface=float(surface),
+            shape_points=transform_points(pose, samples).astype(np.float32),
+            mesh_vertices=transform_points(pose, vertices),
+            mesh_faces=faces,
+            template=template,
+        )
+
     @property
     def mesh(self) -> trimesh.Trimesh | None:
         """The deformed template as a mesh, world frame (None when read back without it)."""

@@ -50,6 +50,11 @@ class PoseTrainConfig(JsonSettings):
     device: str = "cpu"
 
 
+DIRECT_TRAIN = PoseTrainConfig(epochs=30)
+"""Training of the FS-Net-style baseline (``pose.direct``, ``train direct-pose``): the pose
+network's instances, augmentation and schedule, 30 epochs (not tuned: 11.4 min on 2 cores)."""
+
+
 @dataclass(frozen=True)
 class PoseEstimateConfig:
     """How ``EstimatedPose`` turns the network's coordinates into a pose."""

@@ -58,6 +58,19 @@ class EdgeConv(nn.Module):
         return edges.max(dim=2).values if torch.is_grad_enabled() else edges.amax(dim=2)
 
 
+def edge_features(blocks: nn.ModuleList, neighbours: int, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The EdgeConv blocks' features of every point, concatenated (B, N, sum of widths), of
+    points (B, N, 3) world metres seen about their mean (B, 3), also returned."""
+    centre = points.mean(dim=1)
+    x = (points - centre[:, None]) / COORD_SCALE
+    index = knn(x, neighbours)
+    features, outputs = x, []
+    for block in blocks:
+        features = block(features, index)
+        outputs.append(features)
+    return torch.cat(outputs, dim=-1), centre
+
+
 class CanonicalCoordNet(nn.Module):
     """``forward(points (B, N, 3) world metres, category (B,) ids)`` -> (B, N, 3) canonical
     coordinates in metres, and the points' mean (B, 3) it centred them on."""
@@ -77,14 +90,7 @@ class CanonicalCoordNet(nn.Module):
         )
 
     def forward(self, points: torch.Tensor, category: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        centre = points.mean(dim=1)
-        x = (points - centre[:, None]) / COORD_SCALE
-        index = knn(x, self.config.neighbours)
-        features, outputs = x, []
-        for block in self.blocks:
-            features = block(features, index)
-            outputs.append(features)
-        local = torch.cat(outputs, dim=-1)
+        local, centre = edge_features(self.blocks, self.config.neighbours, points)
         pooled = self.global_layer(local).amax(dim=1)  # (B, G)
         count = points.shape[1]
         joined = torch.cat(

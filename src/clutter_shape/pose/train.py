@@ -63,6 +63,18 @@ def pose_errors(predicted: list[np.ndarray], samples: list[ShapeSample]) -> tupl
     return rotation, translation
 
 
+def pose_figures(poses: list[np.ndarray], samples: list[ShapeSample]) -> dict[str, float]:
+    """The validation figures of predicted poses: shares within 10 deg 5 cm and 5 deg 2 cm (%),
+    median rotation (degrees) and translation (mm) errors."""
+    rotation, translation = pose_errors(poses, samples)
+    return {
+        "val_10deg5cm": 100 * float(np.mean((rotation <= 10) & (translation <= 0.05))),
+        "val_5deg2cm": 100 * float(np.mean((rotation <= 5) & (translation <= 0.02))),
+        "val_rotation_deg": float(np.median(rotation)),
+        "val_translation_mm": 1000 * float(np.median(translation)),
+    }
+
+
 def validation_poses(
     network: CanonicalCoordNet, samples: list[ShapeSample], count: int, estimate: PoseEstimateConfig, device: str
 ) -> list[np.ndarray]:
@@ -86,6 +98,17 @@ def train_pose(
     every epoch) and write the model to ``out``; checkpoints and resume as the training
     engine does them (docs/training.md)."""
     train, config = train or PoseTrainConfig(), config or PoseNetConfig()
+    run, train_samples, val_samples = open_run(dataset, out, train, config, progress)
+    network, training = fit_stage(run, "pose", _PoseHooks(train, config, train_samples, val_samples), train)
+    save_pose_model(out, network, config, training)
+    return training
+
+
+def open_run(
+    dataset: Path, out: Path, train: PoseTrainConfig, config: PoseNetConfig, progress: bool
+) -> tuple[Run, list[ShapeSample], list[ShapeSample]]:
+    """The training run (resumed from its checkpoint if any) and its training and validation
+    instances, those with at least ``train.min_points`` observed points."""
     run = Run.open(dataset, out, train, progress)
     run.say(f"collecting instances of {len(run.train_dirs)} training and {len(run.val_dirs)} validation scenes ...")
     train_samples = load_shape_samples(run.train_dirs, train.min_points, progress)
@@ -93,14 +116,16 @@ def train_pose(
     if not train_samples or not val_samples:
         raise ClutterShapeError(f"{dataset}: no instance has {train.min_points} observed points in train or val")
     run.settings.update(config=config.to_json(), val_scenes=[d.name for d in run.val_dirs])
-    hooks = _PoseHooks(train, config, train_samples, val_samples)
-    stage = Epochs("pose", hooks, train.epochs, train.batch_size, train.learning_rate, train.weight_decay)
+    return run, train_samples, val_samples
+
+
+def fit_stage(run: Run, name: str, hooks: _PoseHooks, train: PoseTrainConfig) -> tuple[torch.nn.Module, dict]:
+    """Train one ``Epochs`` stage of the hooks' network: the trained network and the record."""
+    stage = Epochs(name, hooks, train.epochs, train.batch_size, train.learning_rate, train.weight_decay)
     result = fit(run, [stage])
-    trained = result.trained["pose"]
+    trained = result.trained[name]
     final = {key.removeprefix("val_"): value for key, value in trained.metrics.items()}
-    training = result.record("pose", final_val=final, train_instances=len(train_samples))
-    save_pose_model(out, trained.network, config, training)
-    return training
+    return trained.network, result.record(name, final_val=final, train_instances=hooks.examples())
 
 
 class _PoseHooks:
@@ -122,14 +147,19 @@ class _PoseHooks:
     def build(self) -> CanonicalCoordNet:
         return CanonicalCoordNet(self.config, len(CATEGORY_NAMES))
 
-    def loss(self, network: CanonicalCoordNet, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
-        device = self.train.device
+    def augmented(self, batch: Batch) -> tuple[list[ShapeSample], np.ndarray, np.ndarray, torch.Tensor]:
+        """A batch's samples, their augmented world points and canonical coordinates (B, n, 3)
+        float32, and their category ids on the training device."""
         chosen = [self.train_samples[i] for i in batch.indices]
         pairs = [augment(s, self.train, self.config.input_points, batch.rng) for s in chosen]
-        world = torch.from_numpy(np.stack([p[0] for p in pairs])).to(device)
-        target = torch.from_numpy(np.stack([p[1] for p in pairs])).to(device)
-        category = torch.tensor([category_id(s.category) for s in chosen], device=device)
-        predicted, _ = network(world, category)
+        category = torch.tensor([category_id(s.category) for s in chosen], device=self.train.device)
+        return chosen, np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs]), category
+
+    def loss(self, network: CanonicalCoordNet, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
+        _, world, canonical, category = self.augmented(batch)
+        device = self.train.device
+        target = torch.from_numpy(canonical).to(device)
+        predicted, _ = network(torch.from_numpy(world).to(device), category)
         loss = coordinate_loss(predicted, target, category).mean()
         return loss, {"train_loss": float(loss.detach())}
 
@@ -137,13 +167,7 @@ class _PoseHooks:
         poses = validation_poses(
             network, self.val_samples, self.config.input_points, PoseEstimateConfig(), self.train.device
         )
-        rotation, translation = pose_errors(poses, self.val_samples)
-        return {
-            "val_10deg5cm": 100 * float(np.mean((rotation <= 10) & (translation <= 0.05))),
-            "val_5deg2cm": 100 * float(np.mean((rotation <= 5) & (translation <= 0.02))),
-            "val_rotation_deg": float(np.median(rotation)),
-            "val_translation_mm": 1000 * float(np.median(translation)),
-        }
+        return pose_figures(poses, self.val_samples)
 
     def summary(self, record: dict) -> str:
         return (

@@ -161,14 +161,7 @@ class ShapeEstimator:
             elif found[segment.index] is None:
                 reason = f"no {pose_source.name} pose"
             if reason is not None:
-                result.skipped.append(
-                    {
-                        "segment": segment.index,
-                        "category": segment.category,
-                        "num_points": len(segment.points),
-                        "reason": reason,
-                    }
-                )
+                result.skipped.append(skip_record(segment, reason))
                 continue
             usable.append(segment)
             poses.append(found[segment.index])
@@ -192,25 +185,17 @@ class ShapeEstimator:
                 )
                 vertices = torch.from_numpy(fitted.astype(np.float32))[None]
             samples = self.bank.samplers[key](vertices)[0].numpy()
-            vertices = vertices[0].numpy()
+            faces = self.bank.faces[key].numpy()
             result.objects.append(
-                EstimatedObject(
-                    id=k,
-                    category=segment.category,
-                    score=segment.score,
-                    num_points=len(segment.points),
-                    T_world_obj=pose,
-                    extent=vertices.max(axis=0) - vertices.min(axis=0),
-                    scale=tuple(float(v) for v in scale[k]),  # type: ignore[arg-type]
-                    surface=float(surface[k]),
-                    shape_points=transform_points(pose, samples).astype(np.float32),
-                    mesh_vertices=transform_points(pose, vertices),
-                    mesh_faces=self.bank.faces[key].numpy(),
-                    template=key,
-                )
+                EstimatedObject.placed(k, segment, pose, vertices[0].numpy(), faces, samples, scale[k], surface[k], key)
             )
             result.kept.append(segment.index)
         return result
+
+
+def skip_record(segment: Segment, reason: str) -> dict:
+    """The ``skipped`` entry of objects.json for a segment left out, and why."""
+    return {"segment": segment.index, "category": segment.category, "num_points": len(segment.points), "reason": reason}
 
 
 def canonical_points(segments: list[Segment], poses: list[np.ndarray]) -> list[np.ndarray]:
