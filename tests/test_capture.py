@@ -103,10 +103,12 @@ def test_calibrated_views_keep_their_world(ten_object_scene: Path, tmp_path):
         (lambda c: c["views"][0].update(cam_K=[1, 2, 3]), "'cam_K' must hold 9"),
         (lambda c: c["views"].append(dict(c["views"][0])), "2 views without extrinsics cannot be fused"),
         (lambda c: c.update(workspace=[0.2, -0.2, 0, 1]), "workspace must be [xmin, xmax, ymin, ymax]"),
+        (lambda c: c["views"][0].update(rgb="small.png"), "colour and depth must be registered to one size"),
     ],
 )
 def test_a_broken_capture_is_one_line(ten_object_scene: Path, tmp_path, capsys, edit, message):
     folder = make_capture(ten_object_scene, tmp_path / "cap", [0])
+    Image.new("RGB", (320, 240)).save(folder / "small.png")
     data = json.loads((folder / "capture.json").read_text())
     edit(data)
     (folder / "capture.json").write_text(json.dumps(data))

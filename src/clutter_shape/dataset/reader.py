@@ -99,7 +99,13 @@ class ViewData:
     def _check_shape(self, shape: tuple[int, ...], path: Path) -> None:
         if tuple(shape) != (self.camera.height, self.camera.width):
             raise ClutterShapeError(
-                f"{path} is {shape[1]}x{shape[0]}, scene_camera.json says {self.camera.width}x{self.camera.height}"
+                f"{path} is {shape[1]}x{shape[0]}, "
+                + (
+                    f"the view's depth image is {self.camera.width}x{self.camera.height} (colour and depth must be "
+                    "registered to one size)"
+                    if self.depth_file is not None
+                    else f"scene_camera.json says {self.camera.width}x{self.camera.height}"
+                )
             )
 
 
