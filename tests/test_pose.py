@@ -259,3 +259,45 @@ def test_the_shipped_pose_model_places_a_fresh_scenes_objects(ten_object_dataset
     assert pose["of_true_positives"]["IoU25"] >= 90.0 and pose["of_true_positives"]["10deg5cm"] >= 60.0  # 100, 90
     rows = pose["instances"]
     assert np.median([r["translation_m"] for r in rows]) < 0.02
+
+
+def test_fits_of_several_templates_in_one_batch_equal_their_fits_alone():
+    """The search, the final fit and the shape stage's refinement batch every template's rows
+    together: the rows must not interact (the same result as each template fitted alone)."""
+    from clutter_shape.pose.joint_fit import JointFitConfig, fit_pose_and_scale
+    from clutter_shape.shape.config import RefineFitConfig
+    from clutter_shape.shape.model_io import load_shape_model
+    from clutter_shape.shape.refine import refine_parameters
+
+    shape = load_shape_model()
+    bank = shape.bank(256)
+    keys = ["mug", "can", "mug", "box"]
+    rng = np.random.default_rng(3)
+    observed = torch.from_numpy(rng.normal(scale=0.03, size=(4, 64, 3)))
+    poses = torch.from_numpy(np.stack([make_transform(turned("z", 20 * k), [0.0, 0.01 * k, 0.05]) for k in range(4)]))
+    scale, surface = torch.from_numpy(rng.uniform(0.9, 1.1, (4, 3))), torch.from_numpy(rng.uniform(-0.1, 0.1, 4))
+    config, limits = JointFitConfig(steps=10), shape.config.scale_range
+    together = fit_pose_and_scale(bank, keys, observed, poses, scale, surface, config, limits)
+    refined = refine_parameters(
+        bank, keys, observed.float(), scale.float(), surface.float(), "full", RefineFitConfig(), limits, 0.5
+    )
+    for key in dict.fromkeys(keys):
+        rows = [i for i, k in enumerate(keys) if k == key]
+        alone = fit_pose_and_scale(
+            bank, [key] * len(rows), observed[rows], poses[rows], scale[rows], surface[rows], config, limits
+        )
+        for batched, single in zip(together, alone, strict=True):
+            assert torch.allclose(batched[rows], single, atol=1e-10)
+        alone = refine_parameters(
+            bank,
+            [key] * len(rows),
+            observed[rows].float(),
+            scale[rows].float(),
+            surface[rows].float(),
+            "full",
+            RefineFitConfig(),
+            limits,
+            0.5,
+        )
+        for batched, single in zip(refined, alone, strict=True):
+            assert torch.allclose(batched[rows], single, atol=1e-6)

@@ -25,11 +25,11 @@ from tqdm import tqdm
 from clutter_shape.dataset.reader import load_scene
 from clutter_shape.dataset.shape_predictions import load_estimates
 from clutter_shape.errors import ClutterShapeError
+from clutter_shape.evaluation.pose_eval import category_box_iou
 from clutter_shape.evaluation.segmentation_ap import SegmentationAPConfig
 from clutter_shape.evaluation.segmentation_eval import find_prediction_dirs
-from clutter_shape.geometry.box_iou import box_iou, symmetric_box_iou
 from clutter_shape.geometry.pointcloud import FusionConfig, fuse_scene
-from clutter_shape.objects.categories import CATEGORY_NAMES, get_category
+from clutter_shape.objects.categories import CATEGORY_NAMES
 
 BOX_THRESHOLDS: tuple[float, ...] = tuple(round(0.10 + 0.05 * k, 2) for k in range(10))
 """0.10, 0.15, ..., 0.55 (spec section 4)."""
@@ -42,31 +42,38 @@ def pairwise_box_iou(
     extent) of its category, 0 across categories."""
     iou = np.zeros((len(categories), len(truth)))
     for p, (category, pose, extent) in enumerate(zip(categories, poses, extents, strict=True)):
-        measure = symmetric_box_iou if get_category(category).symmetry.startswith("axial") else box_iou
         for g, (true_category, true_pose, true_extent) in enumerate(truth):
             if true_category == category:
-                iou[p, g] = measure(pose, extent, true_pose, true_extent)
+                iou[p, g] = category_box_iou(category, pose, extent, true_pose, true_extent)
     return iou
+
+
+def greedy_matches(iou: np.ndarray, scores: np.ndarray, counted: np.ndarray, threshold: float) -> np.ndarray:
+    """(P,) the ground truth each prediction is matched to at ``threshold`` (-1: none), one to
+    one, greedily by score, each taking the unmatched box it overlaps most, a counted one
+    before an uncounted one."""
+    taken = np.zeros(iou.shape[1], dtype=bool)
+    match = np.full(iou.shape[0], -1, dtype=np.int64)
+    for p in sorted(range(iou.shape[0]), key=lambda i: (-float(scores[i]), i)):
+        candidates = ~taken & (iou[p] >= threshold)
+        if not np.any(candidates):
+            continue
+        if np.any(candidates & counted):
+            candidates &= counted
+        match[p] = int(np.argmax(np.where(candidates, iou[p], -1.0)))
+        taken[match[p]] = True
+    return match
 
 
 def match_counts(
     iou: np.ndarray, scores: np.ndarray, counted: np.ndarray, threshold: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Greedy one-to-one matching at ``threshold``: per prediction, whether it is a true
-    positive, and whether it counts (False where it matched an uncounted ground truth)."""
-    matched = np.zeros(iou.shape[1], dtype=bool)
-    hit = np.zeros(iou.shape[0], dtype=bool)
-    counts = np.ones(iou.shape[0], dtype=bool)
-    for p in sorted(range(iou.shape[0]), key=lambda i: (-float(scores[i]), i)):
-        candidates = ~matched & (iou[p] >= threshold)
-        if not np.any(candidates):
-            continue
-        if np.any(candidates & counted):
-            candidates &= counted
-        best = int(np.argmax(np.where(candidates, iou[p], -1.0)))
-        matched[best] = True
-        hit[p], counts[p] = bool(counted[best]), bool(counted[best])
-    return hit, counts
+    """Greedy one-to-one matching at ``threshold`` (``greedy_matches``): per prediction, whether
+    it is a true positive, and whether it counts (False where it matched an uncounted ground truth)."""
+    match = greedy_matches(iou, scores, counted, threshold)
+    matched_counted = np.zeros(len(match), dtype=bool)
+    matched_counted[match >= 0] = counted[match[match >= 0]]
+    return matched_counted, (match < 0) | matched_counted
 
 
 @dataclass

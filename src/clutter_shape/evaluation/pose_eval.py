@@ -43,13 +43,20 @@ def instance_pose_error(
     category: str, predicted: np.ndarray, predicted_extent: np.ndarray, truth: np.ndarray, true_extent: np.ndarray
 ) -> dict[str, float]:
     """{"rotation_deg", "translation_m", "iou"} of one predicted pose and box against the truth."""
-    symmetry = get_category(category).symmetry
-    iou = symmetric_box_iou if symmetry.startswith("axial") else box_iou
     return {
-        "rotation_deg": float(rotation_error(predicted[:3, :3], truth[:3, :3], symmetry)),
+        "rotation_deg": float(rotation_error(predicted[:3, :3], truth[:3, :3], get_category(category).symmetry)),
         "translation_m": float(np.linalg.norm(predicted[:3, 3] - truth[:3, 3])),
-        "iou": float(iou(predicted, predicted_extent, truth, true_extent)),
+        "iou": category_box_iou(category, predicted, predicted_extent, truth, true_extent),
     }
+
+
+def category_box_iou(
+    category: str, predicted: np.ndarray, predicted_extent: np.ndarray, truth: np.ndarray, true_extent: np.ndarray
+) -> float:
+    """Exact 3D IoU of two boxes (T_world_obj, extent) of a category: for the groups with every
+    turn about z the best over turns about the axis (spec section 4)."""
+    iou = symmetric_box_iou if get_category(category).symmetry.startswith("axial") else box_iou
+    return float(iou(predicted, predicted_extent, truth, true_extent))
 
 
 def hits(row: dict) -> dict[str, bool]:

@@ -81,17 +81,17 @@ class EstimatedPose:
 
     def refit(self, first: FirstEstimate) -> tuple[list[np.ndarray], np.ndarray]:
         """Poses and alpha fitted together to each segment's observed points, from the poses
-        and the shape stage's alpha and eps (``config.joint_fit``); one batch per template."""
+        and the shape stage's alpha and eps (``config.joint_fit``), every segment in one batch."""
         config = self.config.joint_fit
         if config.steps == 0:
             return first.poses, first.scale
         rng = np.random.default_rng(self.config.seed)
         observed: list[np.ndarray | None] = [None] * len(first.segments)
-        for key in dict.fromkeys(first.keys):  # drawn template by template, as they are fitted
+        for key in dict.fromkeys(first.keys):  # drawn template by template: the order the figures were made with
             for k, other in enumerate(first.keys):
                 if other == key:
                     observed[k] = fixed_count(first.segments[k].points, config.points, rng)
-        poses, scale, _ = fit_by_template(
+        poses, scale, _ = fit_rows(
             self.bank,
             first.keys,
             observed,  # type: ignore[arg-type]
@@ -173,7 +173,7 @@ def search(
     rng = np.random.default_rng(seed)
     sampled = [fixed_count(s.points, config.points, rng) for s in segments]
     count = len(starts)
-    poses, _, score = fit_by_template(
+    poses, _, score = fit_rows(
         bank,
         [segments[row].category for row, _ in starts],
         [sampled[row] for row, _ in starts],
@@ -186,7 +186,7 @@ def search(
     return list(poses), score
 
 
-def fit_by_template(
+def fit_rows(
     bank: TemplateBank,
     keys: list[str],
     observed: list[np.ndarray],
@@ -197,7 +197,7 @@ def fit_by_template(
     scale_range: tuple[float, float],
     scale_free: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``pose.joint_fit.fit_pose_and_scale`` of m rows, each of template ``keys[i]`` with its
+    """``pose.joint_fit.fit_pose_and_scale`` on numpy arrays: m rows, each of template ``keys[i]`` with its
     observed points (n, 3), starting pose (4, 4), alpha (3,) and eps: the fitted (m, 4, 4)
     poses, (m, 3) alpha and (m,) scores, every row in one batch (alpha held where not
     ``scale_free``)."""

@@ -8,14 +8,20 @@ object's box IoU and pose errors (``evaluation.pose_eval``); the scene's Table I
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from clutter_shape.dataset.reader import SceneData
 from clutter_shape.dataset.shape_predictions import EstimatedObject
-from clutter_shape.evaluation.box_pr import BoxCounts, BoxPrecisionRecall, pairwise_box_iou, scene_box_counts
+from clutter_shape.evaluation.box_pr import (
+    BoxCounts,
+    BoxPrecisionRecall,
+    greedy_matches,
+    pairwise_box_iou,
+    scene_box_counts,
+)
 from clutter_shape.evaluation.pose_eval import instance_pose_error
 from clutter_shape.evaluation.segmentation_ap import SegmentationAPConfig
 from clutter_shape.geometry.pointcloud import FusionConfig
@@ -45,30 +51,25 @@ def object_rows(scene: SceneData, objects: list[EstimatedObject]) -> list[Object
     iou = pairwise_box_iou(
         [o.category for o in objects], [o.T_world_obj for o in objects], [o.extent for o in objects], truth
     )
-    taken: set[int] = set()
+    scores = np.array([o.score for o in objects])
+    overlap = np.nextafter(0.0, 1.0)  # any overlap at all pairs an object
+    match = greedy_matches(iou, scores, np.ones(len(truth), dtype=bool), overlap)
     rows = []
-    for k in sorted(range(len(objects)), key=lambda i: (-objects[i].score, i)):
-        obj = objects[k]
-        free = [g for g in range(len(truth)) if g not in taken and iou[k, g] > 0]
-        row = ObjectRow(obj.id, obj.category, obj.score, obj.num_points, extent_mm[k])  # type: ignore[arg-type]
-        if free:
-            g = max(free, key=lambda i: iou[k, i])
-            taken.add(g)
+    for obj, extent, g in zip(objects, extent_mm, match, strict=True):
+        row = ObjectRow(obj.id, obj.category, obj.score, obj.num_points, extent)  # type: ignore[arg-type]
+        if g >= 0:
             true = scene.objects[g]
             errors = instance_pose_error(obj.category, obj.T_world_obj, obj.extent, true.T_world_obj, true.extent)
-            row = ObjectRow(
-                obj.id,
-                obj.category,
-                obj.score,
-                obj.num_points,
-                extent_mm[k],  # type: ignore[arg-type]
-                true.inst_id,
-                errors["iou"],
-                errors["rotation_deg"],
-                1000 * errors["translation_m"],
+            translation_mm = 1000 * errors["translation_m"]
+            row = replace(
+                row,
+                truth_id=true.inst_id,
+                iou=errors["iou"],
+                rotation_deg=errors["rotation_deg"],
+                translation_mm=translation_mm,
             )
         rows.append(row)
-    return sorted(rows, key=lambda r: r.id)
+    return rows
 
 
 def scene_table_iii(scene_dir: Path, pred_dir: Path) -> BoxPrecisionRecall:
