@@ -7,6 +7,7 @@ from __future__ import annotations
 import base64
 import io
 import json
+import os
 import re
 import shutil
 import subprocess
@@ -62,19 +63,31 @@ def test_demo_of_a_capture_has_no_truth_to_show(ten_object_scene: Path, tmp_path
     assert main(["demo", str(capture), "--out", str(tmp_path / "known"), "--pose", "known", "--quiet"]) == 2
 
 
-@pytest.mark.skipif(shutil.which("chromium") is None, reason="Debian's chromium is not installed")
+BROWSER_REQUIRED = os.environ.get("CLUTTER_SHAPE_REQUIRE_BROWSER") == "1"
+"""CI installs chromium and sets this, so a missing browser fails there instead of skipping."""
+
+
+def headless_chromium(profile: Path) -> list[str]:
+    """Debian's chromium, headless, with a fresh profile and none of its background
+    connections (a closed network refuses them, many at a time, and slows every start)."""
+    if shutil.which("chromium") is None:
+        if BROWSER_REQUIRED:
+            pytest.fail("CLUTTER_SHAPE_REQUIRE_BROWSER=1 but Debian's chromium is not installed")
+        pytest.skip("Debian's chromium is not installed (apt-get install chromium)")
+    flags = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update"]
+    flags += ["--disable-sync", "--no-first-run", "--disable-quic", f"--user-data-dir={profile}"]
+    return ["chromium", "--headless", *flags]
+
+
 def test_the_report_renders_in_a_headless_browser(simulated_report: Path, tmp_path):
+    chromium = headless_chromium(tmp_path / "profile")
     shot = tmp_path / "shot.png"
     page = (simulated_report / "report.html").resolve().as_uri()
-    command = ["chromium", "--headless", "--no-sandbox", "--disable-gpu", f"--screenshot={shot}"]
-    subprocess.run([*command, "--window-size=1280,2400", page], check=True, timeout=120, capture_output=True)
+    command = [*chromium, f"--screenshot={shot}", "--window-size=1280,2400", page]
+    subprocess.run(command, check=True, timeout=120, capture_output=True)
     pixels = np.asarray(Image.open(shot).convert("RGB"))
     assert pixels.std() > 10  # the images drew, not a white page
     dom = subprocess.run(
-        ["chromium", "--headless", "--no-sandbox", "--disable-gpu", "--dump-dom", page],
-        check=True,
-        timeout=120,
-        capture_output=True,
-        text=True,
+        [*chromium, "--dump-dom", page], check=True, timeout=120, capture_output=True, text=True
     ).stdout
     assert dom.count("<img") == 4 and "Table III on this scene" in dom

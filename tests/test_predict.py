@@ -146,3 +146,25 @@ def test_predict_refuses_impossible_options_in_one_line(ten_object_scene: Path, 
 def test_predict_of_a_missing_scene_is_one_line(tmp_path, capsys):
     assert main(["predict", str(tmp_path / "nowhere"), "--out", str(tmp_path / "p")]) == 2
     assert "scene folder not found" in capsys.readouterr().err
+
+
+def test_point_features_are_kept_for_one_loaded_scene_not_its_folder(ten_object_scene: Path):
+    """A robot's capture folder is written again with new frames between calls: the fused
+    segmenter keeps the last scene's point features for its refiner, and must not hand them to
+    the next load of that folder, even when the new cloud has as many points."""
+    from dataclasses import replace
+
+    from clutter_shape.dataset.reader import load_scene
+    from clutter_shape.geometry.pointcloud import fuse_scene
+    from clutter_shape.segmentation.fused.predict import FusedSegmenter
+
+    segmenter = FusedSegmenter()
+    scene = load_scene(ten_object_scene)
+    cloud = fuse_scene(scene, with_labels=False)
+    first = segmenter.point_outputs(scene, cloud)
+    assert segmenter.point_outputs(scene) is first  # the same scene: computed once
+    moved = replace(cloud, points=cloud.points + np.float32(0.02))  # new frames, as many points
+    again = segmenter.point_outputs(load_scene(ten_object_scene), moved)
+    assert len(again.embedding) == len(first.embedding)
+    assert not np.array_equal(again.offsets, first.offsets)
+    np.testing.assert_array_equal(again.offsets, segmenter.points.outputs(moved.points, moved.colors).offsets)

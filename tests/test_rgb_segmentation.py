@@ -411,6 +411,56 @@ def category_blind_ap50(scene, labels: np.ndarray, found) -> float:
     return segmentation_ap([blind], ["object"]).AP50
 
 
+def merged_measuring_every_pair(points, parts, threshold, across, samples=256):
+    """The paper's merging as written: every pair measured whole (the strided chamfer
+    estimate), the closest pair below h united, the united one's pairs measured again."""
+    from clutter_shape.geometry.chamfer import chamfer_distance, strided
+
+    alive, n = list(parts), len(parts)
+
+    def measured(i, j):
+        a, b = points[alive[i].points], points[alive[j].points]
+        if alive[i].views & alive[j].views or (not across and alive[i].category != alive[j].category):
+            return np.inf
+        return chamfer_distance(strided(a, samples), strided(b, samples), cKDTree(a), cKDTree(b))
+
+    distance = np.full((n, n), np.inf)
+    for i in range(n):
+        for j in range(i + 1, n):
+            distance[i, j] = measured(i, j)
+    active = np.ones(n, dtype=bool)
+    while True:
+        masked = np.where(active[:, None] & active[None], distance, np.inf)
+        i, j = np.unravel_index(int(np.argmin(masked)), masked.shape)
+        if not masked[i, j] < threshold:
+            return [alive[k] for k in np.flatnonzero(active)]
+        alive[i] = alive[i].united(alive[j])
+        active[j], distance[j, :], distance[:, j] = False, np.inf, np.inf
+        for k in np.flatnonzero(active):
+            if k != i:
+                distance[min(i, k), max(i, k)] = measured(min(i, k), max(i, k))
+
+
+def test_merging_equals_measuring_every_pair_whole(ten_object_scene):
+    """The merging refines a pair's bound only while it is the closest: its unions are those
+    of measuring every pair to the end, on a real scene's partitions, at several h."""
+    from clutter_shape.geometry.pointcloud import fuse_scene
+    from clutter_shape.segmentation.rgb.merge import partitions
+    from clutter_shape.segmentation.rgb.predict import RGBSegmenter
+
+    segmenter = RGBSegmenter()
+    scene = load_scene(ten_object_scene)
+    points = fuse_scene(scene).points
+    parts = partitions(points, scene.views, segmenter.view_masks(scene), segmenter.merge)
+    for threshold, across in ((THRESHOLDS[3], False), (segmenter.merge.chamfer_threshold, True)):
+        fast = merge_partitions(points, parts, threshold, across)
+        slow = merged_measuring_every_pair(points, parts, threshold, across)
+        assert len(slow) < len(parts)
+        assert [(p.points.tolist(), p.category, p.views) for p in fast] == [
+            (p.points.tolist(), p.category, p.views) for p in slow
+        ]
+
+
 def test_merging_at_several_h_in_one_pass_equals_merging_at_each(ten_object_scene):
     """The tuning merges once per scene for every h: the unions below a smaller h are the first
     of a larger one's, so each h's instances are the pass's as they stood when it was reached."""

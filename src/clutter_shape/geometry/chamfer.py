@@ -5,7 +5,8 @@
 in the squared unit of the points, computed two ways on the same definition:
 ``chamfer_distance`` with k-d trees on numpy arrays (the metric, and the merging of the RGB
 branch, which keeps its trees and may average over strided subsets), and ``chamfer_torch``,
-batched and differentiable (the shape regressor's training loss).
+batched and differentiable (the shape regressor's training loss); ``squared_distances`` is
+the batched all-pairs product that the test-time fits find each point's nearest sample by.
 """
 
 from __future__ import annotations
@@ -62,3 +63,11 @@ def chamfer_torch(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     shape (...), differentiable (for (B, n, 3) inputs: one distance per batch row)."""
     distance = torch.cdist(a, b).square()
     return _both_ways(distance.min(dim=-1).values, distance.min(dim=-2).values)
+
+
+def squared_distances(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """(k, n, m) squared distances between (k, n, 3) and (k, m, 3) points, as |a|^2 + |b|^2 -
+    2 a.b by one batched product (several times faster than ``cdist`` on a CPU)."""
+    return torch.baddbmm(
+        a.square().sum(-1, keepdim=True) + b.square().sum(-1)[:, None, :], a, b.transpose(1, 2), alpha=-2.0
+    )

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import torch
 
+from clutter_shape.geometry.chamfer import squared_distances
 from clutter_shape.objects.categories import get_category
 from clutter_shape.shape.deform import deform
 from clutter_shape.shape.refine import explained, tied_alpha
@@ -59,14 +60,6 @@ def axis_angle_matrix(omega: torch.Tensor) -> torch.Tensor:
     sin, cos = torch.sin(angle)[..., None], torch.cos(angle)[..., None]
     eye = torch.eye(3, dtype=omega.dtype, device=omega.device).expand_as(cross)
     return eye + sin * cross + (1 - cos) * cross @ cross
-
-
-def squared_distances(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """(k, n, m) squared distances between (k, n, 3) and (k, m, 3) points, as |a|^2 + |b|^2 -
-    2 a.b by one batched product (several times faster than ``cdist`` on a CPU)."""
-    return torch.baddbmm(
-        a.square().sum(-1, keepdim=True) + b.square().sum(-1)[:, None, :], a, b.transpose(1, 2), alpha=-2.0
-    )
 
 
 def template_surface(bank: TemplateBank, key: str) -> torch.Tensor:

@@ -69,8 +69,8 @@ def ransac_rigid(
     rng = np.random.default_rng(config.seed)
     picks = np.stack([rng.choice(n, min(config.sample, n), replace=False) for _ in range(config.hypotheses)])
     _, rotation, translation = umeyama(source[picks], target[picks])
-    predicted = np.einsum("hij,nj->hni", rotation, source) + translation[:, None, :]
-    squared = ((predicted - target) ** 2).sum(axis=-1)
+    residual = source @ rotation.transpose(0, 2, 1) + translation[:, None, :] - target  # (h, n, 3), by BLAS
+    squared = np.einsum("hni,hni->hn", residual, residual)
     inliers = squared < config.threshold**2
     best = int(np.argmax(inliers.sum(axis=1) - 1e-3 * np.minimum(squared, config.threshold**2).mean(axis=1)))
     rotation, translation, inliers = rotation[best], translation[best], inliers[best]

@@ -32,7 +32,7 @@ def knn_graph(points: np.ndarray, k: int) -> np.ndarray:
     n = len(points)
     if n == 0:
         return np.zeros((0, k), dtype=np.int64)
-    _, index = cKDTree(points).query(points, k=min(k, n))
+    _, index = cKDTree(points).query(points, k=min(k, n), workers=-1)
     index = np.asarray(index, dtype=np.int64).reshape(n, -1)
     if index.shape[1] < k:
         index = np.concatenate([index, np.repeat(index[:, :1], k - index.shape[1], axis=1)], axis=1)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import torch
 
+from clutter_shape.geometry.chamfer import squared_distances
 from clutter_shape.objects.categories import get_category
 from clutter_shape.shape.config import DeformMode, RefineFitConfig, TemplateChoiceConfig
 from clutter_shape.shape.deform import SurfaceSampler
@@ -66,7 +67,10 @@ def refine_parameters(
         draw = SurfaceSampler.draw(count, generator)
         parts = [deformed_samples(bank, key, alpha[rows], eps[rows], draw=draw) for key, rows in groups.items()]
         surface_points = torch.cat(parts)[restore] * CM
-        fit = torch.cdist(observed_cm, surface_points).square().min(dim=2).values.mean(dim=1)
+        with torch.no_grad():  # the nearest sample of each point; the gradient flows through the pair
+            nearest = squared_distances(observed_cm, surface_points).argmin(dim=2)
+        partner = torch.gather(surface_points, 1, nearest[..., None].expand(-1, -1, 3))
+        fit = (observed_cm - partner).square().sum(dim=-1).mean(dim=1)
         prior = (log_alpha - start_log).square().sum(dim=1) + (eps - start_eps).square()
         loss = (fit + config.prior * prior).sum()
         optimizer.zero_grad()

@@ -66,22 +66,20 @@ class FusedSegmenter(RGBSegmenter):
         self.carries_points = fusion.context == "points"
         """False for the ablation that learns the affinity from the 2D features alone."""
         self.refiner = refiner or RefinerNaming()
-        self._outputs: tuple[str, PointOutputs] | None = None
+        self._outputs: tuple[SceneData, PointOutputs] | None = None
         """The point network's outputs on the last scene's cloud, kept from ``context`` for
-        ``refine`` (the point model's names may blend in its per-point scores)."""
+        ``refine`` (the point model's names may blend in its per-point scores). Kept for that
+        ``SceneData`` object, not its folder: a capture folder written again with new frames
+        and loaded again is a new scene."""
 
     def point_outputs(self, scene: SceneData, cloud: FusedCloud | CloudSample | None = None) -> PointOutputs:
         """The point network's outputs on ``cloud`` (default: the scene's standard fused
-        cloud), run once per scene: the last scene's are kept."""
+        cloud), run once per scene: the last scene's are kept (for this ``scene`` object)."""
         kept = self._outputs
-        if (
-            kept is not None
-            and kept[0] == str(scene.path)
-            and (cloud is None or len(kept[1].embedding) == len(cloud.points))
-        ):
+        if kept is not None and kept[0] is scene and (cloud is None or len(kept[1].embedding) == len(cloud.points)):
             return kept[1]
         cloud = cloud if cloud is not None else fuse_scene(scene, with_labels=False)
-        self._outputs = (str(scene.path), self.points.outputs(cloud.points, cloud.colors))
+        self._outputs = (scene, self.points.outputs(cloud.points, cloud.colors))
         return self._outputs[1]
 
     def context(self, scene: SceneData, cloud: FusedCloud | CloudSample | None) -> torch.Tensor | None:

@@ -89,11 +89,9 @@ def detect(outputs: dict[str, torch.Tensor], index: int, config: DetectConfig, s
     if len(keep):
         # Disjoint masks: each pixel goes to the best-scored mask that claims it. Fast NMS
         # returns its detections best first, so that is the first claiming one.
-        full = F.interpolate(probability[None], size=size, mode="bilinear", align_corners=False)[0]
-        claimed = full > config.mask_threshold
-        owner = torch.full(size, -1, dtype=torch.long, device=full.device)
-        for m in range(len(keep) - 1, -1, -1):  # worst first, so better masks overwrite
-            owner = torch.where(claimed[m], m, owner)
+        owner = torch.full(size, -1, dtype=torch.long, device=probability.device)
+        for m, (window, claimed) in reversed(list(enumerate(claimed_windows(probability, size, config)))):
+            owner[window] = torch.where(claimed, m, owner[window])  # worst first: better masks overwrite
         labels = owner.cpu().numpy()
     return ViewMasks(
         labels,
@@ -101,6 +99,41 @@ def detect(outputs: dict[str, torch.Tensor], index: int, config: DetectConfig, s
         scores.cpu().numpy().astype(np.float64),
         rivals.cpu().numpy().astype(np.float64),
     )
+
+
+def claimed_windows(
+    probability: torch.Tensor, size: tuple[int, int], config: DetectConfig
+) -> list[tuple[tuple[slice, slice], torch.Tensor]]:
+    """Each mask's pixels at ``size`` (bilinear upsampling of ``probability`` (n, h2, w2), over
+    ``mask_threshold``), as a window of the image and the claims inside it.
+
+    A mask is zero outside its box crop, and a bilinear pixel is zero where its 2x2 source
+    pixels are, so when ``size`` is a whole multiple of the prototypes' each mask is upsampled
+    in its own window (its nonzero rows and columns, two zero ones around): the same values
+    as upsampling the whole image (the window starts on a source pixel, so every output pixel
+    maps to the same source position and weights), in a fraction of the time."""
+    n, h2, w2 = probability.shape
+    factor = size[0] // h2
+    if (h2 * factor, w2 * factor) != tuple(size) or size[1] // w2 != factor:
+        full = F.interpolate(probability[None], size=size, mode="bilinear", align_corners=False)[0]
+        whole = (slice(None), slice(None))
+        return [(whole, claims) for claims in full > config.mask_threshold]
+    out = []
+    rows, cols = probability.amax(dim=2) > 0, probability.amax(dim=1) > 0  # (n, h2), (n, w2)
+    for m in range(n):
+        r, c = torch.nonzero(rows[m]).flatten(), torch.nonzero(cols[m]).flatten()
+        if len(r) == 0 or len(c) == 0:
+            out.append(((slice(0, 0), slice(0, 0)), torch.zeros((0, 0), dtype=torch.bool)))
+            continue
+        r0, r1 = max(int(r[0]) - 2, 0), min(int(r[-1]) + 3, h2)
+        c0, c1 = max(int(c[0]) - 2, 0), min(int(c[-1]) + 3, w2)
+        crop = probability[m, r0:r1, c0:c1][None, None]
+        values = F.interpolate(
+            crop, size=((r1 - r0) * factor, (c1 - c0) * factor), mode="bilinear", align_corners=False
+        )
+        window = (slice(r0 * factor, r1 * factor), slice(c0 * factor, c1 * factor))
+        out.append((window, values[0, 0] > config.mask_threshold))
+    return out
 
 
 def fast_nms(masks: torch.Tensor, category: torch.Tensor, scores: torch.Tensor, threshold: float) -> torch.Tensor:

@@ -14,15 +14,13 @@ instances grow over the cloud points no mask reached (``grow_instances``).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from itertools import compress
 
 import numpy as np
-from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from clutter_shape.dataset.predictions import Segmentation
 from clutter_shape.dataset.reader import ViewData
-from clutter_shape.geometry.chamfer import chamfer_distance, strided
+from clutter_shape.geometry.chamfer import strided
 from clutter_shape.geometry.projection import project_to_view
 from clutter_shape.segmentation.rgb.config import MergeConfig
 from clutter_shape.segmentation.rgb.detect import ViewMasks
@@ -56,13 +54,27 @@ class Partition:
 
 def eroded_labels(labels: np.ndarray, erosion: int) -> np.ndarray:
     """``labels`` (H, W) with every pixel within ``erosion`` steps (4-connected) of another
-    label, of no label or of the image border set to -1: each mask eroded at once."""
+    label, of no label or of the image border set to -1: each mask eroded at once.
+
+    A pixel survives ``t + 1`` cross-shaped erosions when it and its four neighbours survived
+    ``t`` and the neighbours carry its label, so one boolean array eroded ``erosion`` times by
+    shifted slices gives every mask's erosion (what a min and a max filter with the diamond
+    footprint give, an order of magnitude faster)."""
     if erosion <= 0:
         return labels
-    footprint = ndimage.iterate_structure(ndimage.generate_binary_structure(2, 1), erosion)
-    low = ndimage.minimum_filter(labels, footprint=footprint, mode="constant", cval=-1)
-    high = ndimage.maximum_filter(labels, footprint=footprint, mode="constant", cval=-1)
-    return np.where(low == high, labels, -1)
+    same_below = labels[1:] == labels[:-1]  # pixel (r + 1, c) has the label of (r, c)
+    same_right = labels[:, 1:] == labels[:, :-1]
+    kept = labels >= 0
+    for _ in range(erosion):
+        step = np.zeros_like(kept)
+        inner = step[1:-1, 1:-1]
+        inner[...] = kept[1:-1, 1:-1]
+        inner &= kept[:-2, 1:-1] & same_below[:-1, 1:-1]  # the pixel above
+        inner &= kept[2:, 1:-1] & same_below[1:, 1:-1]  # below
+        inner &= kept[1:-1, :-2] & same_right[1:-1, :-1]  # left
+        inner &= kept[1:-1, 2:] & same_right[1:-1, 1:]  # right
+        kept = step
+    return np.where(kept, labels, -1)
 
 
 def mask_votes(found: ViewMasks, m: int) -> dict[int, float]:
@@ -105,9 +117,11 @@ def merge_partitions(
 
     The distance is the spec's chamfer distance, each mean over ``samples`` to twice as many
     evenly strided points of its side against the whole other side (an estimate that keeps
-    merging fast as partitions grow). Pairs that cannot unite are not measured to the end: a
-    point is at least as far from a set as from that set's bounding box (``box_bounds``), and
-    the measurement stops once one side's mean reaches h.
+    merging fast as partitions grow). Pairs are measured only as far as the choice of the
+    closest pair needs: a point is at least as far from a set as from that set's bounding box
+    (``box_bounds``), and one side's mean is at most the whole distance, so each pair's bound
+    is refined only while it is the smallest, and a pair whose bound or first side reaches h
+    is never measured further. The unions are those of measuring every pair whole.
     """
     return merge_partitions_at(cloud_points, parts, [threshold], across_categories, samples)[0]
 
@@ -141,36 +155,64 @@ def merge_partitions_at(
 
     categories = np.array([p.category for p in alive])
     view_bits = np.array([sum(1 << k for k in p.views) for p in alive])
+    # A pair's distance is found in steps, each a lower bound of the next: the box bound, then
+    # the mean of the first side's squared distances (with the box bound, whichever is larger),
+    # then the whole chamfer distance. ``distance`` holds what is known and ``level`` which step
+    # it is (0, 1, 2), ``source`` the instance whose points the first side averaged over. The
+    # closest pair by what is known is taken one step further until it is whole, so a pair that
+    # is never the closest is never measured to the end (and most are never measured at all).
+    distance = np.full((n, n), np.inf)
+    level = np.zeros((n, n), dtype=np.int8)
+    source = np.zeros((n, n), dtype=np.int64)
+    known = np.zeros((n, n))
+    """The first side's mean of each pair at level >= 1 (``distance`` may hold the box bound)."""
 
-    def distances_from(i: int, others: np.ndarray) -> np.ndarray:
-        """Distances of instance ``i`` to ``others``: inf where they may not unite (another
-        category, a shared view) or where the box bounds already reach the largest h."""
+    def bound_row(i: int, others: np.ndarray) -> None:
+        """The box bounds of instance ``i`` to ``others`` (inf where they may not unite: another
+        category, a shared view, or a bound that reaches the largest h)."""
         out = np.full(len(others), np.inf)
         allowed = (view_bits[others] & view_bits[i]) == 0
         if not across_categories:
             allowed &= categories[others] == categories[i]
         candidates = np.flatnonzero(allowed)
-        if len(candidates) == 0:
-            return out
-        theirs = [sampled[others[c]] for c in candidates]
-        bound = box_bounds(sampled[i], boxes[others[candidates]]) + box_bounds_each(theirs, boxes[i])
-        for c, points in zip(candidates[bound < largest], compress(theirs, bound < largest), strict=True):
-            j = others[c]
-            out[c] = chamfer_distance(sampled[i], points, trees[i], trees[j], workers=1, stop_at=largest)
-        return out
+        if len(candidates):
+            theirs = [sampled[others[c]] for c in candidates]
+            bound = box_bounds(sampled[i], boxes[others[candidates]]) + box_bounds_each(theirs, boxes[i])
+            out[candidates] = np.where(bound < largest, bound, np.inf)
+        low, high = np.minimum(i, others), np.maximum(i, others)
+        distance[low, high], level[low, high], source[low, high] = out, 0, i
 
-    distance = np.full((n, n), np.inf)
+    def step(i: int, j: int) -> None:
+        """Pair (i, j), i < j, one step further: the first side (instance ``source``'s points
+        against the other's), or the second side added to it as ``chamfer_distance`` adds them.
+        A first side that reaches the largest h ends the pair (inf), as ``stop_at`` does."""
+        a = source[i, j]
+        b = j if a == i else i
+        if level[i, j] == 0:
+            first = float(squared_nearest(sampled[a], trees[b]).mean())
+            known[i, j] = first
+            distance[i, j] = max(first, distance[i, j]) if first < largest else np.inf
+        else:
+            distance[i, j] = known[i, j] + squared_nearest(sampled[b], trees[a]).mean()
+        level[i, j] += 1
+
     for i in range(n - 1):
-        distance[i, i + 1 :] = distances_from(i, np.arange(i + 1, n))
+        bound_row(i, np.arange(i + 1, n))
     active = np.ones(n, dtype=bool)
     pending = list(order)  # thresholds not yet reached, smallest first
     while pending:
         masked = np.where(active[:, None] & active[None], distance, np.inf)
         i, j = np.unravel_index(int(np.argmin(masked)), masked.shape)
+        if level[i, j] < 2 and masked[i, j] < thresholds[pending[0]]:
+            step(i, j)  # it may not be the closest pair once known better: look again
+            continue
         while pending and not masked[i, j] < thresholds[pending[0]]:
             results[pending.pop(0)] = [alive[k] for k in np.flatnonzero(active)]
         if not pending:
             break
+        if level[i, j] < 2:  # below the next h only as a bound
+            step(i, j)
+            continue
         a, b = alive[i], alive[j]
         alive[i] = a.united(b)
         trees[i] = cKDTree(cloud_points[alive[i].points])
@@ -180,9 +222,15 @@ def merge_partitions_at(
         distance[j, :] = distance[:, j] = np.inf
         categories[i], view_bits[i] = alive[i].category, view_bits[i] | view_bits[j]
         others = np.flatnonzero(active)
-        others = others[others != i]
-        distance[np.minimum(i, others), np.maximum(i, others)] = distances_from(i, others)
+        bound_row(i, others[others != i])
     return results
+
+
+def squared_nearest(points: np.ndarray, tree: cKDTree) -> np.ndarray:
+    """Squared distance of each of ``points`` to the nearest point of ``tree``: one side of the
+    chamfer distance (``geometry.chamfer``), queried on one thread (callers share pairs out)."""
+    nearest, _ = tree.query(points, workers=1)
+    return nearest**2
 
 
 def box_bounds(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:

@@ -100,18 +100,22 @@ def mask_crops(
         image[picked] = _stacked_sample(inputs[b : b + 1], stacked, "bilinear", len(picked), size)
         raw[picked] = _stacked_sample(depth[b : b + 1, None], stacked, "nearest", len(picked), size)
     mask_crop = F.grid_sample(masks[:, None].to(inputs.dtype), grid, mode="bilinear", align_corners=False)
-    masked_depth = torch.where(masks, depth[view], torch.nan).flatten(1)
-    masked_depth = torch.where(masked_depth > 0, masked_depth, torch.nan)
-    median = torch.nanmedian(masked_depth, dim=1).values
-    median = torch.where(torch.isnan(median), torch.full_like(median, 0.65), median)
+    median = torch.stack([valid_median(depth[v][mask]) for v, mask in zip(view.tolist(), masks, strict=True)])
     relative = torch.where(raw > 0, (raw - median[:, None, None, None]) / RELATIVE_DEPTH_SPREAD, 0.0)
     image[:, DEPTH_CHANNEL : DEPTH_CHANNEL + 1] = relative.clamp(-3.0, 3.0)
     metres = median / focal[view]  # metres per pixel at the mask's depth
-    area = masks.flatten(1).sum(dim=1).float()
+    area = masks.flatten(1).view(torch.uint8).sum(dim=1, dtype=torch.int32).float()  # a bool sum is 3x slower
     sizes = torch.stack(
         [median, box_w * metres, box_h * metres, 2 * half * metres, area.sqrt() * metres], dim=1
     ).clamp_min(1e-4)
     return torch.cat([image, mask_crop], dim=1), sizes.log()
+
+
+def valid_median(depth: torch.Tensor) -> torch.Tensor:
+    """The median of a mask's measured depths (the lower one of an even count, as
+    ``torch.median``), 0.65 m where the sensor measured none of them."""
+    measured = depth[depth > 0]
+    return measured.median() if len(measured) else depth.new_tensor(0.65)
 
 
 def _stacked_sample(source: torch.Tensor, grid: torch.Tensor, mode: str, count: int, size: int) -> torch.Tensor:
