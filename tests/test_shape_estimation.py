@@ -196,7 +196,7 @@ def test_bad_input_is_a_one_line_error(capsys, ten_object_scene, untrained_model
     (tmp_path / "bad.pt").write_bytes(b"junk")
     one_line_error(capsys, [*args[:-1], str(tmp_path / "bad.pt"), "--segmentation", "gt"], "cannot read shape model")
     same = ["estimate", str(ten_object_scene), "--out", str(tmp_path / "seg"), "--model", str(untrained_model)]
-    one_line_error(capsys, [*same, "--segmentation", str(tmp_path / "seg")], "must differ")
+    one_line_error(capsys, [*same, "--segmentation", str(tmp_path / "seg")], "is the segmentation folder it reads")
     gt = [*args, "--segmentation", "gt"]
     one_line_error(capsys, [*gt, "--surface-fit-radius", "0"], "--surface-fit-radius must be above 0")
     one_line_error(capsys, [*gt, "--surface-fit-smoothness", "-1"], "--surface-fit-smoothness must be 0 or more")

@@ -28,7 +28,9 @@ def atomic_write(path: Path) -> Iterator[BinaryIO]:
             os.fchmod(handle.fileno(), 0o666 & ~_umask())
             yield handle
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and exc.filename is None:  # a full disk names no file: name ours
+            raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from exc
         raise

@@ -9,12 +9,16 @@ import sys
 from dataclasses import asdict, replace
 from pathlib import Path
 
+import numpy as np
+from scipy.spatial import cKDTree
 from tqdm import tqdm
 
-from clutter_shape.dataset.predictions import SEGMENTATION, load_segmentation
+from clutter_shape.dataset.predictions import SEGMENTATION, Segmentation, load_segmentation
 from clutter_shape.dataset.reader import is_scene, load_scene, scene_dirs
 from clutter_shape.dataset.shape_predictions import OBJECTS, save_estimates
 from clutter_shape.errors import ClutterShapeError
+from clutter_shape.geometry.pointcloud import FusedCloud
+from clutter_shape.objects.categories import CATEGORY_NAMES
 from clutter_shape.pose.config import PoseEstimateConfig
 from clutter_shape.pose.joint_fit import JointFitConfig
 from clutter_shape.shape.config import DEFORM_MODES, EstimateConfig
@@ -116,10 +120,8 @@ def _jobs(args: argparse.Namespace) -> list[tuple[Path, Path | None, Path]]:
     seg_root = None if gt else Path(args.segmentation)
     if seg_root is not None and not seg_root.is_dir():
         raise ClutterShapeError(f"segmentation folder not found: {seg_root}")
-    if seg_root is not None and seg_root.resolve() == args.out.resolve():
-        raise ClutterShapeError("--out must differ from --segmentation: estimate rewrites the segmentation it writes")
     if is_scene(args.scene):
-        return [(args.scene, seg_root, args.out)]
+        return _apart([(args.scene, seg_root, args.out)])
     if not args.scene.is_dir():
         raise ClutterShapeError(f"scene folder not found: {args.scene}")
     scenes = scene_dirs(args.scene)
@@ -127,11 +129,39 @@ def _jobs(args: argparse.Namespace) -> list[tuple[Path, Path | None, Path]]:
         raise ClutterShapeError(f"{args.scene} holds no scenes")
     if seg_root is not None and (seg_root / args.scene.name).is_dir():
         seg_root = seg_root / args.scene.name  # a method root holding ROOT/<split>/<scene>
-    jobs = [(s, None if seg_root is None else seg_root / s.name, args.out / s.name) for s in scenes]
+    jobs = _apart([(s, None if seg_root is None else seg_root / s.name, args.out / s.name) for s in scenes])
     for _, seg, _ in jobs:
         if seg is not None and not (seg / SEGMENTATION).is_file():
             raise ClutterShapeError(f"no {SEGMENTATION} in {seg}: segment the split first")
     return [job for job in jobs if not (job[2] / OBJECTS).is_file()]
+
+
+def check_same_scene(segmentation: Segmentation, cloud: FusedCloud, seg_dir: Path, tolerance: float = 0.01) -> None:
+    """Refuse the segmentation of another scene: most of its points must lie on this scene's
+    observed surface (within ``tolerance`` of its fused cloud; another method's cloud, fused
+    otherwise, still does)."""
+    if len(segmentation.points) == 0 or len(cloud.points) == 0:
+        return
+    distance, _ = cKDTree(cloud.points).query(segmentation.points, distance_upper_bound=tolerance, workers=-1)
+    share = float(np.isfinite(distance).mean())
+    if share < 0.5:
+        raise ClutterShapeError(
+            f"{seg_dir / SEGMENTATION}: only {100 * share:.0f}% of its points lie on the scene's observed surface: "
+            "the segmentation of another scene?"
+        )
+
+
+def _apart(jobs: list[tuple[Path, Path | None, Path]]) -> list[tuple[Path, Path | None, Path]]:
+    """``jobs``, refused when a scene's output folder is the segmentation folder it reads
+    (compared per scene, once ``<scene>`` is appended to both: estimate rewrites the
+    segmentation beside its objects, without the instances it skips)."""
+    for _, seg, out in jobs:
+        if seg is not None and seg.resolve() == out.resolve():
+            raise ClutterShapeError(
+                f"--out {out} is the segmentation folder it reads: estimate writes its own segmentation there "
+                "(give another --out)"
+            )
+    return jobs
 
 
 def run(args: argparse.Namespace) -> int:
@@ -207,7 +237,10 @@ def run(args: argparse.Namespace) -> int:
                 raise ClutterShapeError(f"{scene_dir}: --segmentation gt needs scene_objects.json")
             segmentation = segmentation_from_truth(truth, {o.inst_id: o.category for o in scene.objects})
         else:
-            segmentation = load_segmentation(seg_dir)
+            segmentation = load_segmentation(seg_dir, len(CATEGORY_NAMES))
+            check_same_scene(
+                segmentation, truth if truth is not None else fuse_scene(scene, with_labels=False), seg_dir
+            )
         poses = estimated if estimated is not None else KnownPose(scene, truth)
         result = estimator.estimate(segments_of(segmentation), poses)
         save_estimates(

@@ -11,6 +11,7 @@ from clutter_shape.errors import ClutterShapeError
 from clutter_shape.evaluation.box_pr import evaluate_box_split
 from clutter_shape.evaluation.mask_ap import evaluate_view_masks, has_view_masks
 from clutter_shape.evaluation.pose_eval import evaluate_pose_split, has_estimated_poses
+from clutter_shape.evaluation.provenance import split_provenance
 from clutter_shape.evaluation.segmentation_eval import evaluate_segmentation_split
 from clutter_shape.evaluation.shape_eval import evaluate_shape_split, has_estimates
 from clutter_shape.evaluation.tables import box_table, chamfer_table, clutter_level, pose_table, segmentation_table
@@ -29,6 +30,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("splits", type=Path, nargs="+", help="DATASET/SPLIT folders")
     parser.add_argument("--pred", type=Path, action="append", required=True, help="prediction root (repeatable)")
     parser.add_argument("--name", action="append", help="row name of each --pred (default: its folder name)")
+    parser.add_argument(
+        "--allow-seen",
+        action="store_true",
+        help="score splits whose dataset.json says they are not held out (simulated with the training instances, "
+        "as validation splits are, or with a training split's seed); the tables and the JSON say so",
+    )
     parser.add_argument("--json", type=Path, help="write all figures as JSON here")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.set_defaults(run=run)
@@ -41,6 +48,9 @@ def run(args: argparse.Namespace) -> int:
     for split in args.splits:
         if not split.is_dir():
             raise ClutterShapeError(f"split folder not found: {split}")
+    seen = [p for p in map(split_provenance, args.splits) if not p.held_out]
+    if seen and not args.allow_seen:
+        raise ClutterShapeError(f"{seen[0].reason}: not a held-out split; pass --allow-seen to score it anyway")
     table: dict[str, dict[str, dict]] = {}
     chamfer: dict[str, dict[str, float]] = {}
     chamfer_counts: dict[str, dict[str, tuple[int, int]]] = {}
@@ -48,7 +58,8 @@ def run(args: argparse.Namespace) -> int:
     blind: dict[str, dict[str, dict]] = {}
     poses: dict[str, dict[str, dict]] = {}
     boxes: dict[str, dict[str, dict]] = {}
-    details: dict[str, dict[str, dict]] = {"segmentation": {}, "shape": {}, "view_masks": {}, "pose": {}, "boxes": {}}
+    details: dict[str, dict] = {"segmentation": {}, "shape": {}, "view_masks": {}, "pose": {}, "boxes": {}}
+    details["seen"] = {p.split: p.reason for p in seen}
     for name, root in zip(names, args.pred, strict=True):
         if not root.is_dir():
             raise ClutterShapeError(f"prediction folder not found: {root}")
@@ -78,6 +89,8 @@ def run(args: argparse.Namespace) -> int:
                     pose = evaluate_pose_split(split, root, progress=not args.quiet)
                     poses.setdefault(name, {})[column] = pose.to_json()
                     details["pose"].setdefault(name, {})[split.name] = {"column": column, **pose.to_json()}
+    for provenance in seen:  # before every table, so no copy of them loses it
+        print(f"NOT HELD OUT: {provenance.reason}; its figures are not held-out figures\n")
     print("Table II: instance segmentation of the fused cloud (%)\n")
     print(segmentation_table(table))
     if blind:

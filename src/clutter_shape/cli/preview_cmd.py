@@ -53,9 +53,8 @@ def run(args: argparse.Namespace) -> int:
         from clutter_shape.objects.categories import CATEGORY_NAMES
         from clutter_shape.viz.preview import masks_image
 
-        masks = load_view_masks(args.masks)
-        if masks.labels.shape != (len(scene.views), scene.views[0].camera.height, scene.views[0].camera.width):
-            raise ClutterShapeError(f"{args.masks}: view_masks.npz does not match the views of {args.scene}")
+        camera = scene.views[0].camera
+        masks = load_view_masks(args.masks, (len(scene.views), camera.height, camera.width), len(CATEGORY_NAMES))
         image = masks_image(scene, masks, load_segmentation(args.masks, len(CATEGORY_NAMES)), args.tile_width)
         return _write(args, image, f"{len(scene.views)} views with {len(masks.category)} masks")
     cloud = fuse_scene(scene)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import io
 import json
 import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -81,15 +82,20 @@ def save_png(path: Path, array: np.ndarray) -> None:
 
 
 def save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    """Like ``np.savez_compressed`` but byte-reproducible (fixed zip timestamps, sorted keys)."""
-    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as archive:
+    """Like ``np.savez_compressed`` but byte-reproducible (fixed zip timestamps, sorted keys),
+    and atomic: the archive is built in memory and renamed into place, so a failed write (a
+    full disk) leaves the old file or none, never part of one or a temporary beside it."""
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", compression=zipfile.ZIP_DEFLATED) as archive:
         for key in sorted(arrays):
-            buffer = io.BytesIO()
-            np.lib.format.write_array(buffer, np.ascontiguousarray(arrays[key]), allow_pickle=False)
+            array_bytes = io.BytesIO()
+            np.lib.format.write_array(array_bytes, np.ascontiguousarray(arrays[key]), allow_pickle=False)
             info = zipfile.ZipInfo(f"{key}.npy", date_time=_ZIP_EPOCH)
             info.compress_type = zipfile.ZIP_DEFLATED
             info.external_attr = 0o644 << 16
-            archive.writestr(info, buffer.getvalue())
+            archive.writestr(info, array_bytes.getvalue())
+    with atomic_write(path) as handle:
+        handle.write(buffer.getvalue())
 
 
 def load_npz(path: Path) -> dict[str, np.ndarray]:
@@ -98,5 +104,7 @@ def load_npz(path: Path) -> dict[str, np.ndarray]:
     try:
         with np.load(path, allow_pickle=False) as data:
             return {key: data[key] for key in data.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise ClutterShapeError(f"corrupt archive {path}: {exc}") from None
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, zlib.error, KeyError, NotImplementedError) as exc:
+        raise ClutterShapeError(
+            f"corrupt archive {path}: {str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__}"
+        ) from None

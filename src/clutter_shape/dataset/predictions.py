@@ -71,9 +71,8 @@ def save_segmentation(pred_dir: Path, segmentation: Segmentation) -> Path:
     segmentation.validate(str(pred_dir))
     pred_dir.mkdir(parents=True, exist_ok=True)
     path = pred_dir / SEGMENTATION
-    tmp = pred_dir / f".{SEGMENTATION}.tmp"
     save_npz(
-        tmp,
+        path,
         {
             "points": segmentation.points.astype(np.float32),
             "instance": segmentation.instance.astype(np.int32),
@@ -82,7 +81,6 @@ def save_segmentation(pred_dir: Path, segmentation: Segmentation) -> Path:
             "instance_score": segmentation.instance_score.astype(np.float32),
         },
     )
-    tmp.replace(path)
     return path
 
 
@@ -131,9 +129,8 @@ def save_view_masks(pred_dir: Path, masks: ViewMaskSet) -> Path:
     """Write ``pred_dir/view_masks.npz`` atomically."""
     pred_dir.mkdir(parents=True, exist_ok=True)
     path = pred_dir / VIEW_MASKS
-    tmp = pred_dir / f".{VIEW_MASKS}.tmp"
     save_npz(
-        tmp,
+        path,
         {
             "labels": masks.labels.astype(np.int16),
             "view": masks.view.astype(np.int32),
@@ -141,11 +138,16 @@ def save_view_masks(pred_dir: Path, masks: ViewMaskSet) -> Path:
             "score": masks.score.astype(np.float32),
         },
     )
-    tmp.replace(path)
     return path
 
 
-def load_view_masks(pred_dir: Path) -> ViewMaskSet:
+def load_view_masks(
+    pred_dir: Path, image_shape: tuple[int, int, int] | None = None, num_categories: int | None = None
+) -> ViewMaskSet:
+    """``pred_dir/view_masks.npz``, checked against the spec (section 2): labels (K, h, w)
+    of ``image_shape`` (the scene's view count and image size, when given), one view,
+    category and score per mask, every mask index in range and drawn in its own view only,
+    categories below ``num_categories``. A file that breaks any of it is refused in one line."""
     path = Path(pred_dir) / VIEW_MASKS
     data = load_npz(path)
     missing = [k for k in ("labels", "view", "category", "score") if k not in data]
@@ -153,8 +155,27 @@ def load_view_masks(pred_dir: Path) -> ViewMaskSet:
         raise ClutterShapeError(f"{path}: missing {', '.join(missing)}")
     masks = ViewMaskSet(data["labels"], data["view"], data["category"], data["score"])
     m = len(masks.category)
-    if masks.labels.ndim != 3 or masks.view.shape != (m,) or masks.score.shape != (m,):
+    arrays = (masks.labels, masks.view, masks.category)
+    if any(a.dtype.kind not in "iu" for a in arrays) or masks.score.dtype.kind not in "fiu":
+        raise ClutterShapeError(f"{path}: labels, view and category must be integers, score numbers")
+    if masks.labels.ndim != 3 or masks.view.shape != (m,) or masks.score.shape != (m,) or masks.category.ndim != 1:
         raise ClutterShapeError(f"{path}: labels must be (K, h, w) and view, category, score one value per mask")
-    if m and (masks.labels.max() >= m or masks.view.max() >= masks.labels.shape[0]):
-        raise ClutterShapeError(f"{path}: mask or view indices out of range")
+    if image_shape is not None and masks.labels.shape != tuple(image_shape):
+        k, h, w = image_shape
+        raise ClutterShapeError(
+            f"{path}: labels are {masks.labels.shape[0]} view(s) of {masks.labels.shape[2]}x{masks.labels.shape[1]}, "
+            f"the scene has {k} of {w}x{h}: the masks of another scene?"
+        )
+    if masks.labels.size and (masks.labels.min() < -1 or masks.labels.max() >= m):
+        raise ClutterShapeError(f"{path}: labels must be -1 or a mask index below {m}, got {masks.labels.max()}")
+    if m and (masks.view.min() < 0 or masks.view.max() >= masks.labels.shape[0]):
+        raise ClutterShapeError(f"{path}: a mask's view is out of range (0..{masks.labels.shape[0] - 1})")
+    if num_categories is not None and m and (masks.category.min() < 0 or masks.category.max() >= num_categories):
+        raise ClutterShapeError(f"{path}: a mask's category is out of range (0..{num_categories - 1})")
+    if m and not np.all(np.isfinite(masks.score)):
+        raise ClutterShapeError(f"{path}: a mask's score is not a number")
+    for k, labels in enumerate(masks.labels):
+        drawn = np.unique(labels[labels >= 0])
+        if np.any(masks.view[drawn] != k):
+            raise ClutterShapeError(f"{path}: view {k} draws mask {drawn[masks.view[drawn] != k][0]} of another view")
     return masks

@@ -20,6 +20,7 @@ from clutter_shape.dataset.files import load_image, load_json, load_npz
 from clutter_shape.dataset.records import InstanceGT
 from clutter_shape.errors import ClutterShapeError
 from clutter_shape.geometry.camera import Camera
+from clutter_shape.objects.categories import CATEGORY_NAMES
 
 _RGB_EXTENSIONS = ("png", "jpg", "jpeg", "tif")
 
@@ -250,6 +251,11 @@ def load_scene(path: str | Path) -> SceneData:
     if bad:
         raise ClutterShapeError(f"{path / layout.SCENE_CAMERA}: view id {bad[0]!r} is not an integer")
     keys = sorted(cameras, key=int)
+    if gt and set(gt) != set(keys):
+        raise ClutterShapeError(
+            f"{path / layout.SCENE_GT} lists views {sorted(gt, key=int)}, {path / layout.SCENE_CAMERA} views {keys}: "
+            "a scene's files must describe the same views"
+        )
     parsed = []
     for key in keys:
         where = f"{path / layout.SCENE_CAMERA} view {key}"
@@ -270,14 +276,24 @@ def load_scene(path: str | Path) -> SceneData:
             seed = data.get("seed")  # type: ignore[union-attr]
         except (KeyError, TypeError, ValueError) as exc:
             raise ClutterShapeError(f"{objects_path}: malformed instance entry ({exc})") from None
+        unknown = [o for o in objects if o.category not in CATEGORY_NAMES]
+        if unknown:
+            raise ClutterShapeError(
+                f"{objects_path}: instance {unknown[0].inst_id} has unknown category {unknown[0].category!r} "
+                f"(known: {', '.join(CATEGORY_NAMES)})"
+            )
     return SceneData(path=path, views=views, objects=objects, seed=seed)
 
 
 def scene_dirs(split: str | Path) -> list[Path]:
-    """The complete scene folders of a split, in order (temporary folders skipped)."""
+    """The complete scene folders of a split, in order (temporary folders skipped). A scene
+    folder that lost its scene_camera.json (it has rgb/ or depth/) is not taken for a split
+    of scenes named rgb and depth: it is refused, naming the missing file."""
     split = Path(split)
     if not split.is_dir():
         raise ClutterShapeError(f"split folder not found: {split}")
+    if (split / layout.RGB_DIR).is_dir() or (split / layout.DEPTH_DIR).is_dir():
+        raise ClutterShapeError(f"missing file: {split / layout.SCENE_CAMERA} (a scene folder needs its cameras)")
     return sorted(p for p in split.iterdir() if p.is_dir() and not p.name.startswith(layout.TMP_PREFIX))
 
 

@@ -155,16 +155,25 @@ def _read_points(path: Path) -> np.ndarray:
     return points
 
 
-def load_estimates(pred_dir: Path) -> list[EstimatedObject]:
-    """Read ``objects.json`` and each object's shape points; raise ClutterShapeError on a bad file."""
+def load_estimates(pred_dir: Path, scene: str | None = None) -> list[EstimatedObject]:
+    """Read ``objects.json`` and each object's shape points; raise ClutterShapeError on a bad
+    file, or on the prediction of another scene than ``scene`` (its folder name), when given."""
     path = Path(pred_dir) / OBJECTS
     data = load_json(path)
     try:
         if data.get("format") != FORMAT:  # type: ignore[union-attr]
             raise ClutterShapeError(f"{path}: format must be {FORMAT!r}")
+        if scene is not None and str(data.get("scene")) != scene:  # type: ignore[union-attr]
+            raise ClutterShapeError(
+                f"{path} is the prediction of scene {data.get('scene')!r}, not of {scene!r}: "  # type: ignore[union-attr]
+                "a prediction folder of another scene?"
+            )
         objects = []
         for entry in data["objects"]:  # type: ignore[index]
-            category_id(entry["category"])
+            try:
+                category_id(entry["category"])
+            except ClutterShapeError as exc:
+                raise ClutterShapeError(f"{path}: object {entry.get('id')}: {exc}") from None
             shape_file = Path(pred_dir) / entry["shape"]
             if not shape_file.is_file():
                 raise ClutterShapeError(f"{path}: object {entry['id']} names a missing file {shape_file}")

@@ -104,7 +104,7 @@ def scene_box_counts(
     scene = load_scene(scene_dir)
     if scene.objects is None:
         raise ClutterShapeError(f"{scene_dir}: Table III needs scene_objects.json (true boxes)")
-    every = load_estimates(pred_dir)
+    every = load_estimates(pred_dir, scene_dir.name)
     labels = fuse_scene(scene, fusion).labels  # the fused cloud's points of each object
     sizes = np.bincount(labels[labels >= 0], minlength=max((o.inst_id for o in scene.objects), default=0) + 1)
     truth = [(o.category, o.T_world_obj, np.asarray(o.extent)) for o in scene.objects]

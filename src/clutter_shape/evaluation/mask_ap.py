@@ -52,7 +52,8 @@ def evaluate_view_masks(split_dir: Path, pred_root: Path, progress: bool = True)
     pairs = find_prediction_dirs(split_dir, pred_root)
     for scene_dir, pred_dir in tqdm(pairs, desc=f"2D masks {split_dir.name}", unit="scene", disable=not progress):
         scene = load_scene(scene_dir)
-        found = load_view_masks(pred_dir)
+        camera = scene.views[0].camera
+        found = load_view_masks(pred_dir, (len(scene.views), camera.height, camera.width), len(CATEGORY_NAMES))
         categories = {o.inst_id: category_id(o.category) for o in scene.objects or []}
         for k, view in enumerate(scene.views):
             mine = np.flatnonzero(found.view == k)

@@ -110,7 +110,7 @@ def scene_pose_rows(
     if scene.objects is None:
         raise ClutterShapeError(f"{scene_dir}: pose accuracy needs scene_objects.json (true poses)")
     instances = scene_instances(scene_dir, pred_dir, fusion)
-    objects = load_estimates(pred_dir)
+    objects = load_estimates(pred_dir, scene_dir.name)
     if len(objects) != len(instances.pred_category):
         raise ClutterShapeError(f"{pred_dir}: objects.json and segmentation.npz disagree on the number of instances")
     truth = {o.inst_id: o for o in scene.objects}

@@ -61,7 +61,7 @@ def scene_chamfer(
     """Per true positive: {"scene", "inst_id", "category", "CD_mm2"}; and the counted ground truth."""
     scene = load_scene(scene_dir)
     instances = scene_instances(scene_dir, pred_dir, fusion)
-    objects = load_estimates(pred_dir)
+    objects = load_estimates(pred_dir, scene_dir.name)
     if len(objects) != len(instances.pred_category):
         raise ClutterShapeError(f"{pred_dir}: objects.json and segmentation.npz disagree on the number of instances")
     poses = {o.inst_id: o for o in scene.objects}

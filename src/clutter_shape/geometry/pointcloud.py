@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from clutter_shape.dataset.reader import SceneData, ViewData
+from clutter_shape.errors import ClutterShapeError
 from clutter_shape.geometry.voxels import unique_rows, voxel_cells
 from clutter_shape.sim.config import WorkspaceConfig
 
@@ -132,13 +133,21 @@ def fuse_scene(scene: SceneData, config: FusionConfig | None = None, with_labels
     crop_min, crop_max = config.crop_min.copy(), config.crop_max.copy()
     if scene.workspace is not None:  # a capture's own box (spec section 1b)
         crop_min[:2], crop_max[:2] = scene.workspace[0::2], scene.workspace[1::2]
-    parts = []
+    parts, on_table = [], 0
+    table_low = np.array([*crop_min[:2], -config.table_noise_window])
     for view in scene.views:
         points, colors, labels = backproject_view(view, with_labels)
         lower = crop_min.copy()
         lower[2] = table_cut(points, config)
         keep = crop(points, lower, crop_max)
+        on_table += int(np.count_nonzero(crop(points, table_low, crop_max)))
         parts.append((points[keep], colors[keep], labels[keep]))
+    if on_table == 0:  # not even the table: the depth is in other units, or the cameras elsewhere
+        depths = np.concatenate([view.depth[view.depth > 0] for view in scene.views])
+        raise ClutterShapeError(
+            f"{scene.path}: no measured depth falls on the workspace (median depth {np.median(depths):.3g} m with "
+            f"depth_scale {scene.views[0].depth_scale:g}): is depth_scale right?"
+        )
     points = np.concatenate([p[0] for p in parts])
     colors = np.concatenate([p[1] for p in parts])
     labels = np.concatenate([p[2] for p in parts])

@@ -249,6 +249,11 @@ class ObjectLibrary:
                 self.mesh(model)
 
 
+MAX_OBJECT_SIZE = 0.5
+"""Metres: the largest extent a model may have (the workspace is 0.6 m across; the largest
+YCB model of the library, the Windex bottle, spans 0.27 m)."""
+
+
 def _canonical_mesh(model: ObjectModel) -> ModelMesh:
     if model.procedural is not None:
         made = generated_mesh(model.procedural)
@@ -273,6 +278,12 @@ def _canonical_mesh(model: ObjectModel) -> ModelMesh:
     extent = vertices.max(axis=0) - vertices.min(axis=0)
     if not np.all(extent > 1e-4):
         raise ClutterShapeError(f"model {model.name!r}: mesh is flat or empty (extent {np.round(extent, 5)} m)")
+    if extent.max() > MAX_OBJECT_SIZE:
+        hint = " (in millimetres? give the model scale: 0.001)" if extent.max() > 10.0 else ""
+        raise ClutterShapeError(
+            f"model {model.name!r}: mesh {_resolve_mesh_path(model.mesh_ref)} spans {np.round(extent, 3).tolist()} m, "
+            f"more than the {MAX_OBJECT_SIZE} m an object of the workspace can{hint}"
+        )
     return ModelMesh(vertices=vertices, faces=np.asarray(raw.faces, dtype=np.int64), uv=uv, texture=texture)
 
 
@@ -299,7 +310,10 @@ def _parse_model(entry: object, index: int, base: Path, where: str) -> ObjectMod
         if key not in entry:
             raise ClutterShapeError(f"{where}: model {name!r} has no {key!r}")
     category = str(entry["category"])
-    get_category(category)  # unknown categories fail here, with the known list
+    try:
+        get_category(category)  # unknown categories fail here, with the known list
+    except ClutterShapeError as exc:
+        raise ClutterShapeError(f"{where}: model {name!r}: {exc}") from None
     split = str(entry.get("split", "both"))
     if split not in ("train", "test", "both"):
         raise ClutterShapeError(f"{where}: model {name!r}: split must be train, test or both, got {split!r}")
@@ -388,7 +402,10 @@ def _procedural_block(value: object, where: str) -> ProceduralLibraryConfig:
     if not isinstance(categories, list) or not categories:
         raise ClutterShapeError(f"{where}: 'procedural' categories must be a non-empty list")
     for name in categories:
-        get_category(str(name))
+        try:
+            get_category(str(name))
+        except ClutterShapeError as exc:
+            raise ClutterShapeError(f"{where}: 'procedural' categories: {exc}") from None
     return ProceduralLibraryConfig(train, test, seed, tuple(str(c) for c in categories))
 
 
