@@ -27,9 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
+from clutter_shape.dataset.cloud import fuse_scene
 from clutter_shape.dataset.reader import load_scene, scene_dirs
 from clutter_shape.dataset.shape_predictions import save_estimates
-from clutter_shape.geometry.pointcloud import fuse_scene
 from clutter_shape.shape.config import EstimateConfig
 from clutter_shape.shape.estimate import ShapeEstimator, renumbered, segmentation_from_truth, segments_of
 from clutter_shape.shape.pose import FirstEstimate, KnownPose, PoseSource, Segment
@@ -88,7 +88,7 @@ def main() -> None:
         for index, scene_dir in enumerate(dirs):
             start = time.perf_counter()
             scene = load_scene(scene_dir)
-            truth = fuse_scene(scene)
+            truth = fuse_scene(scene, with_labels=True)
             segmentation = segmentation_from_truth(truth, {o.inst_id: o.category for o in scene.objects})
             fused = time.perf_counter()
             source = TimedPoses(estimated if estimated is not None else KnownPose(scene, truth))

@@ -18,13 +18,13 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from clutter_shape.dataset.cloud import load_sample
 from clutter_shape.dataset.reader import load_scene, scene_dirs
 from clutter_shape.evaluation.segmentation_ap import SceneInstances, category_blind, segmentation_ap
 from clutter_shape.geometry.pointcloud import FusionConfig
 from clutter_shape.objects.categories import CATEGORY_NAMES
 from clutter_shape.segmentation.fused.naming import RefinerNaming
 from clutter_shape.segmentation.fused.predict import FusedSegmenter
-from clutter_shape.segmentation.samples import load_sample
 
 
 def main() -> None:

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from clutter_shape.dataset.cloud import fuse_scene
 from clutter_shape.dataset.reader import load_scene, scene_dirs
 from clutter_shape.geometry import pointcloud, voxels
 from clutter_shape.segmentation import hierarchy
@@ -39,7 +40,7 @@ def fused(scenes: list, unique) -> tuple[float, list[np.ndarray]]:
     arrays, began = [], time.perf_counter()
     try:
         for scene in scenes:
-            cloud = pointcloud.fuse_scene(scene)
+            cloud = fuse_scene(scene, with_labels=True)
             levels = hierarchy.build_hierarchy(cloud.points, net.voxel_sizes, net.neighbours)
             arrays += [cloud.points, cloud.colors, cloud.labels, cloud.counts, *levels.parents, *levels.neighbours]
     finally:

@@ -23,11 +23,11 @@ import numpy as np
 import torch
 from step_timing import seconds_per_step, step_arguments
 
+from clutter_shape.dataset.cloud import load_samples
 from clutter_shape.dataset.reader import scene_dirs
 from clutter_shape.objects.categories import CATEGORY_NAMES
 from clutter_shape.segmentation import pointnet
 from clutter_shape.segmentation.config import PointSegConfig, TrainConfig
-from clutter_shape.segmentation.samples import load_samples
 from clutter_shape.segmentation.train import _batch, _Prepared, point_losses
 from clutter_shape.training.compiled import for_training
 from clutter_shape.training.engine import deterministic

@@ -23,9 +23,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from clutter_shape.dataset.cloud import fuse_scene
 from clutter_shape.dataset.reader import load_scene, scene_dirs
 from clutter_shape.evaluation.pose_eval import METRICS, hits, instance_pose_error
-from clutter_shape.geometry.pointcloud import fuse_scene
 from clutter_shape.pose.config import PoseEstimateConfig
 from clutter_shape.pose.estimate import EstimatedPose
 from clutter_shape.shape.estimate import ShapeEstimator, segmentation_from_truth, segments_of
@@ -83,7 +83,7 @@ def main() -> None:
     rows, seconds = [], 0.0
     for scene_dir in scene_dirs(args.split)[: args.scenes]:
         scene = load_scene(scene_dir)
-        truth = fuse_scene(scene)
+        truth = fuse_scene(scene, with_labels=True)
         segments = segments_of(segmentation_from_truth(truth, {o.inst_id: o.category for o in scene.objects}))
         known = KnownPose(scene, truth)
         source = estimated

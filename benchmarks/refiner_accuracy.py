@@ -24,12 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
+from clutter_shape.dataset.cloud import load_samples
 from clutter_shape.dataset.reader import scene_dirs
 from clutter_shape.objects.categories import CATEGORY_NAMES
 from clutter_shape.segmentation.config import GroupingConfig, RefineConfig, TrainConfig
 from clutter_shape.segmentation.model_io import SHIPPED_POINT_MODEL, load_model
 from clutter_shape.segmentation.refine import ProposalExamples, ProposalNet, score_proposals, train_refiner
-from clutter_shape.segmentation.samples import load_samples
 
 
 def objects(split: Path, min_points: int = 30) -> list[tuple[np.ndarray, list[np.ndarray], list[int]]]:

@@ -18,11 +18,11 @@ from pathlib import Path
 
 import torch
 
+from clutter_shape.dataset.cloud import load_samples
 from clutter_shape.dataset.reader import scene_dirs
 from clutter_shape.objects.categories import CATEGORY_NAMES
 from clutter_shape.segmentation import refine
 from clutter_shape.segmentation.config import PointSegConfig
-from clutter_shape.segmentation.samples import load_samples
 from clutter_shape.training.engine import deterministic
 
 

@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from clutter_shape.dataset.cloud import fuse_scene
 from clutter_shape.dataset.reader import load_scene, scene_dirs
-from clutter_shape.geometry.pointcloud import fuse_scene
 from clutter_shape.segmentation.fused.predict import FusedSegmenter
 from clutter_shape.segmentation.predict import PointSegmenter
 from clutter_shape.segmentation.rgb.predict import RGBSegmenter

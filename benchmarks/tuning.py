@@ -19,10 +19,10 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from clutter_shape.dataset.cloud import load_samples
 from clutter_shape.dataset.reader import scene_dirs
 from clutter_shape.segmentation.config import GroupingConfig, GroupingTuningConfig
 from clutter_shape.segmentation.model_io import SHIPPED_POINT_MODEL, load_model
-from clutter_shape.segmentation.samples import load_samples
 from clutter_shape.segmentation.train import _grouped_ap, _Prepared, grouping_name, tune_grouping, validation_outputs
 from clutter_shape.training.engine import deterministic
 

@@ -16,9 +16,9 @@ from test_rgb_segmentation import SMALL, category_blind_ap50
 
 from clutter_shape.cli.main import main
 from clutter_shape.dataset import layout
+from clutter_shape.dataset.cloud import fuse_scene
 from clutter_shape.dataset.predictions import load_segmentation
 from clutter_shape.dataset.reader import SceneData, load_scene
-from clutter_shape.geometry.pointcloud import fuse_scene
 from clutter_shape.objects.categories import CATEGORY_NAMES
 from clutter_shape.objects.library import file_sha256
 from clutter_shape.segmentation.fused.config import FusionConfig
@@ -189,7 +189,7 @@ def test_the_shipped_fused_model_segments_a_fresh_scene(ten_object_scene):
     assert start["point_model_sha256"] == file_sha256(SHIPPED_POINT_MODEL)
     assert segmenter.model.training["train_scenes"] >= 100 and segmenter.model.config.fusion.context == "points"
     scene = load_scene(ten_object_scene)
-    cloud = fuse_scene(scene)
+    cloud = fuse_scene(scene, with_labels=True)
     found = segmenter.segment(scene, cloud.points, segmenter.view_masks(scene, cloud))
     assert category_blind_ap50(scene, cloud.labels, found) > 0.5
 
@@ -223,7 +223,7 @@ def test_the_refiner_names_and_scores_instances_without_moving_them(ten_object_s
     from clutter_shape.segmentation.predict import PointSegmenter
 
     scene = load_scene(ten_object_scene)
-    cloud = fuse_scene(scene)
+    cloud = fuse_scene(scene, with_labels=True)
     ids = sorted(i for i in np.unique(cloud.labels) if i >= 0 and (cloud.labels == i).sum() >= 50)
     instance = np.full(len(cloud.points), -1, dtype=np.int64)
     for k, i in enumerate(ids):

@@ -10,9 +10,10 @@ import pytest
 from conftest import point_to_surface
 
 from clutter_shape.dataset import layout
+from clutter_shape.dataset.cloud import fuse_scene
 from clutter_shape.dataset.reader import load_scene, scene_dirs
 from clutter_shape.errors import ClutterShapeError
-from clutter_shape.geometry.pointcloud import FusionConfig, fuse_scene, voxel_downsample
+from clutter_shape.geometry.pointcloud import FusionConfig, voxel_downsample
 from clutter_shape.geometry.projection import project_to_view
 from clutter_shape.geometry.transforms import transform_points
 from clutter_shape.geometry.voxels import unique_rows
@@ -25,7 +26,7 @@ def scene(ten_object_scene):
 
 @pytest.fixture(scope="module")
 def cloud(scene):
-    return fuse_scene(scene)
+    return fuse_scene(scene, with_labels=True)
 
 
 def test_fused_cloud_is_cropped_table_free_and_voxelised(cloud):
@@ -122,7 +123,7 @@ def test_plain_bop_scene_reads_the_same(scene, cloud, ten_object_scene, tmp_path
         shutil.copytree(ten_object_scene / sub, bop / sub)
     plain = load_scene(bop)
     assert plain.objects is None and len(plain.views) == 5
-    fused = fuse_scene(plain)
+    fused = fuse_scene(plain, with_labels=True)
     assert np.array_equal(fused.points, cloud.points) and np.array_equal(fused.labels, cloud.labels)
     assert scene_dirs(bop.parent) == [bop]
     # Without cam_R_w2c the views cannot be fused: say so.
@@ -173,13 +174,13 @@ def test_plain_bop_entries_are_matched_across_views_by_pose(scene, cloud, ten_ob
         shutil.copy(layout.mask_visib_path(ten_object_scene, 3, old), layout.mask_visib_path(bop, 3, new))
     plain = load_scene(bop)
     assert plain.views[3].gt_instances == order
-    assert np.array_equal(fuse_scene(plain).labels, cloud.labels)
+    assert np.array_equal(fuse_scene(plain, with_labels=True).labels, cloud.labels)
 
 
 def test_plain_bop_without_masks_has_unlabelled_points(cloud, ten_object_scene, tmp_path):
     bop = _bop_copy(ten_object_scene, tmp_path)
     shutil.rmtree(bop / layout.MASK_VISIB_DIR)
-    fused = fuse_scene(load_scene(bop))
+    fused = fuse_scene(load_scene(bop), with_labels=True)
     assert np.array_equal(fused.points, cloud.points)
     assert np.all(fused.labels == -1)
 

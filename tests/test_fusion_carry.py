@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import torch
 
+from clutter_shape.dataset.cloud import fuse_scene
 from clutter_shape.dataset.reader import load_scene
-from clutter_shape.geometry.pointcloud import fuse_scene
 from clutter_shape.segmentation.fused.carry import feature_cells, point_context, pool_point_features
 
 CELLS = (30, 40)
@@ -26,7 +26,7 @@ def test_a_cell_holds_the_mean_feature_of_its_points_and_a_flag_that_it_holds_an
 
 def test_points_carried_into_a_real_scene_land_on_their_own_objects(ten_object_scene):
     scene = load_scene(ten_object_scene)
-    cloud = fuse_scene(scene)
+    cloud = fuse_scene(scene, with_labels=True)
     cells = feature_cells(cloud.points, scene.views, CELLS)
     assert cells.shape == (len(scene.views), len(cloud))
     seen = (cells >= 0).mean(axis=1)

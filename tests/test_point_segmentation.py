@@ -12,10 +12,10 @@ import torch
 
 from clutter_shape.cli.main import main
 from clutter_shape.dataset import layout
+from clutter_shape.dataset.cloud import fuse_scene
 from clutter_shape.dataset.files import save_png
 from clutter_shape.dataset.predictions import Segmentation, load_segmentation, save_segmentation
 from clutter_shape.dataset.reader import load_scene
-from clutter_shape.geometry.pointcloud import fuse_scene
 from clutter_shape.objects.categories import CATEGORY_NAMES, category_id
 from clutter_shape.segmentation.config import (
     GroupingConfig,
@@ -53,7 +53,7 @@ def test_segment_writes_the_spec_file(capsys, ten_object_scene, untrained_model,
         == 0
     )
     segmentation = load_segmentation(out)
-    cloud = fuse_scene(load_scene(ten_object_scene))
+    cloud = fuse_scene(load_scene(ten_object_scene), with_labels=True)
     assert np.array_equal(segmentation.points, cloud.points)
     m = len(segmentation.instance_category)
     assert segmentation.instance.min() >= -1 and segmentation.instance.max() < max(m, 1)
@@ -98,7 +98,7 @@ def test_missing_or_corrupt_model_is_a_one_line_error(capsys, ten_object_scene, 
 
 def ground_truth_prediction(scene_dir, pred_dir, shuffle_scores=False):
     scene = load_scene(scene_dir)
-    cloud = fuse_scene(scene)
+    cloud = fuse_scene(scene, with_labels=True)
     ids = sorted({o.inst_id for o in scene.objects})
     categories = np.array([category_id(o.category) for o in sorted(scene.objects, key=lambda o: o.inst_id)])
     save_segmentation(
@@ -243,7 +243,7 @@ def test_the_shipped_model_loads_and_segments(ten_object_scene):
     assert model.refiner is not None and model.training["train_scenes"] >= 100
     assert SHIPPED_POINT_MODEL.stat().st_size < 5e6
     scene = load_scene(ten_object_scene)
-    cloud = fuse_scene(scene)
+    cloud = fuse_scene(scene, with_labels=True)
     found = PointSegmenter().segment(cloud)
     result = segmentation_ap(
         [
@@ -325,9 +325,9 @@ def test_refiner_proposals_are_stretched_within_the_range():
 def test_the_refiner_trains_the_same_with_its_batches_drawn_ahead(tiny_dataset, monkeypatch):
     """The refiner draws its next batch in a thread while one trains; one thread draws them
     in order, so the weights are those of a plain loop, bit for bit."""
+    from clutter_shape.dataset.cloud import load_samples
     from clutter_shape.dataset.reader import scene_dirs
     from clutter_shape.segmentation import refine
-    from clutter_shape.segmentation.samples import load_samples
     from clutter_shape.training.engine import deterministic
 
     examples = refine.ProposalExamples(load_samples(scene_dirs(tiny_dataset / "train")[:2]), 30, (0.8, 1.25))
@@ -345,8 +345,8 @@ def test_the_refiner_trains_the_same_with_its_batches_drawn_ahead(tiny_dataset, 
 
 
 def test_a_stretched_training_scene_keeps_its_offsets_pointing_at_the_centres(tiny_dataset):
+    from clutter_shape.dataset.cloud import load_samples
     from clutter_shape.dataset.reader import scene_dirs
-    from clutter_shape.segmentation.samples import load_samples
     from clutter_shape.segmentation.train import _batch, _Prepared
 
     item = _Prepared(load_samples(scene_dirs(tiny_dataset / "train")[:1])[0], SMALL)
@@ -524,7 +524,7 @@ def test_more_scales_survive_the_model_file_and_older_files_have_none():
 def test_the_semantic_weight_renames_and_rescores_proposals(ten_object_scene):
     from clutter_shape.segmentation.predict import PointSegmenter
 
-    cloud = fuse_scene(load_scene(ten_object_scene))
+    cloud = fuse_scene(load_scene(ten_object_scene), with_labels=True)
     shipped = PointSegmenter()
     alone, backbone = (shipped.with_grouping(semantic_weight=w) for w in (0.0, 1.0))
     assert shipped.config.grouping.semantic_weight == load_model(shipped.model_path).config.grouping.semantic_weight
@@ -600,10 +600,10 @@ def test_the_tuning_cache_groups_and_scores_as_the_grouping_and_the_refiner_do(t
     refiner's answers those of scoring that list from scratch."""
     from dataclasses import replace
 
+    from clutter_shape.dataset.cloud import load_sample
     from clutter_shape.segmentation.grouping import proposals
     from clutter_shape.segmentation.predict import PointSegmenter
     from clutter_shape.segmentation.refine import score_proposals
-    from clutter_shape.segmentation.samples import load_sample
     from clutter_shape.segmentation.train import _Prepared, _ProposalCache
 
     shipped = PointSegmenter()

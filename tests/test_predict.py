@@ -154,8 +154,8 @@ def test_point_features_are_kept_for_one_loaded_scene_not_its_folder(ten_object_
     the next load of that folder, even when the new cloud has as many points."""
     from dataclasses import replace
 
+    from clutter_shape.dataset.cloud import fuse_scene
     from clutter_shape.dataset.reader import load_scene
-    from clutter_shape.geometry.pointcloud import fuse_scene
     from clutter_shape.segmentation.fused.predict import FusedSegmenter
 
     segmenter = FusedSegmenter()

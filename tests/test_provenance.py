@@ -11,10 +11,10 @@ from pathlib import Path
 import pytest
 
 from clutter_shape.cli.main import main
+from clutter_shape.dataset.cloud import fuse_scene
 from clutter_shape.dataset.predictions import save_segmentation
 from clutter_shape.dataset.reader import load_scene, scene_dirs
 from clutter_shape.evaluation.provenance import split_provenance
-from clutter_shape.geometry.pointcloud import fuse_scene
 from clutter_shape.shape.estimate import segmentation_from_truth
 from clutter_shape.sim.generate import generate_split
 
@@ -24,7 +24,9 @@ def oracle(split: Path, root: Path) -> Path:
     for scene_dir in scene_dirs(split):
         scene = load_scene(scene_dir)
         categories = {o.inst_id: o.category for o in scene.objects or []}
-        save_segmentation(root / split.name / scene_dir.name, segmentation_from_truth(fuse_scene(scene), categories))
+        save_segmentation(
+            root / split.name / scene_dir.name, segmentation_from_truth(fuse_scene(scene, with_labels=True), categories)
+        )
     return root
 
 

@@ -383,7 +383,7 @@ def test_the_shipped_model_segments_a_fresh_scene(ten_object_scene):
     --method rgb` (README), finds the objects of a fresh 10-object scene of held-out
     instances. Category-blind AP50, as categories of unseen instances are the hard part
     (the real figures come from `evaluate`)."""
-    from clutter_shape.geometry.pointcloud import fuse_scene
+    from clutter_shape.dataset.cloud import fuse_scene
     from clutter_shape.segmentation.rgb.model_io import SHIPPED_RGB_MODEL
     from clutter_shape.segmentation.rgb.predict import RGBSegmenter
 
@@ -392,7 +392,7 @@ def test_the_shipped_model_segments_a_fresh_scene(ten_object_scene):
     assert segmenter.model.training["train_scenes"] >= 100
     assert segmenter.naming and segmenter.model.training["classifier_history"][-1]["val_accuracy"] > 0.8
     scene = load_scene(ten_object_scene)
-    cloud = fuse_scene(scene)
+    cloud = fuse_scene(scene, with_labels=True)
     assert category_blind_ap50(scene, cloud.labels, segmenter.segment(scene, cloud.points)) > 0.5
 
 
@@ -444,13 +444,13 @@ def merged_measuring_every_pair(points, parts, threshold, across, samples=256):
 def test_merging_equals_measuring_every_pair_whole(ten_object_scene):
     """The merging refines a pair's bound only while it is the closest: its unions are those
     of measuring every pair to the end, on a real scene's partitions, at several h."""
-    from clutter_shape.geometry.pointcloud import fuse_scene
+    from clutter_shape.dataset.cloud import fuse_scene
     from clutter_shape.segmentation.rgb.merge import partitions
     from clutter_shape.segmentation.rgb.predict import RGBSegmenter
 
     segmenter = RGBSegmenter()
     scene = load_scene(ten_object_scene)
-    points = fuse_scene(scene).points
+    points = fuse_scene(scene, with_labels=True).points
     parts = partitions(points, scene.views, segmenter.view_masks(scene), segmenter.merge)
     for threshold, across in ((THRESHOLDS[3], False), (segmenter.merge.chamfer_threshold, True)):
         fast = merge_partitions(points, parts, threshold, across)
@@ -464,13 +464,13 @@ def test_merging_equals_measuring_every_pair_whole(ten_object_scene):
 def test_merging_at_several_h_in_one_pass_equals_merging_at_each(ten_object_scene):
     """The tuning merges once per scene for every h: the unions below a smaller h are the first
     of a larger one's, so each h's instances are the pass's as they stood when it was reached."""
-    from clutter_shape.geometry.pointcloud import fuse_scene
+    from clutter_shape.dataset.cloud import fuse_scene
     from clutter_shape.segmentation.rgb.merge import merge_partitions_at, partitions
     from clutter_shape.segmentation.rgb.predict import RGBSegmenter
 
     segmenter = RGBSegmenter()
     scene = load_scene(ten_object_scene)
-    points = fuse_scene(scene).points
+    points = fuse_scene(scene, with_labels=True).points
     parts = partitions(points, scene.views, segmenter.view_masks(scene), segmenter.merge)
     assert len(parts) > 10
     thresholds = [THRESHOLDS[5], THRESHOLDS[0], THRESHOLDS[-1], THRESHOLDS[3], 1e-9]  # in any order

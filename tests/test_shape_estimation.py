@@ -11,12 +11,12 @@ import torch
 import trimesh
 
 from clutter_shape.cli.main import main
+from clutter_shape.dataset.cloud import fuse_scene
 from clutter_shape.dataset.predictions import Segmentation, load_segmentation, save_segmentation
 from clutter_shape.dataset.reader import load_scene
 from clutter_shape.dataset.shape_predictions import load_estimates
 from clutter_shape.evaluation.chamfer import chamfer_distance, subsample
 from clutter_shape.evaluation.segmentation_ap import SceneInstances, true_positives
-from clutter_shape.geometry.pointcloud import fuse_scene
 from clutter_shape.geometry.transforms import transform_points
 from clutter_shape.objects.categories import CATEGORY_NAMES, category_id
 from clutter_shape.shape.config import RegressorConfig, ShapeTrainConfig
@@ -52,7 +52,7 @@ def test_estimate_writes_the_spec_files(ten_object_scene, untrained_model, tmp_p
     assert len(data["objects"]) == len(segmentation.instance_category) > 5
     scene = load_scene(ten_object_scene)
     truth = {o.inst_id: o for o in scene.objects}
-    labels = fuse_scene(scene).labels
+    labels = fuse_scene(scene, with_labels=True).labels
     present = sorted(int(i) for i in np.unique(labels[labels >= 0]))  # gt segments, in inst_id order
     assert len(present) == len(data["objects"]) + len(data["skipped"])
     skipped = {entry["segment"] for entry in data["skipped"]}
@@ -116,7 +116,7 @@ def test_deform_none_places_the_template(ten_object_scene, untrained_model, tmp_
 
 def test_small_instances_are_skipped_and_counted(capfd, ten_object_scene, untrained_model, tmp_path):
     scene = load_scene(ten_object_scene)
-    cloud = fuse_scene(scene)
+    cloud = fuse_scene(scene, with_labels=True)
     first = min(o.inst_id for o in scene.objects)
     members = np.flatnonzero(cloud.labels == first)
     instance = np.full(len(cloud.points), -1)
@@ -163,7 +163,7 @@ def one_line_error(capsys, argv, fragment):
 
 
 def test_bad_input_is_a_one_line_error(capsys, ten_object_scene, untrained_model, tmp_path):
-    cloud = fuse_scene(load_scene(ten_object_scene))
+    cloud = fuse_scene(load_scene(ten_object_scene), with_labels=True)
     instance = np.zeros(len(cloud.points), dtype=np.int64)
     save_segmentation(
         tmp_path / "seg", Segmentation(cloud.points, instance, instance + 99, np.array([99]), np.array([1.0]))

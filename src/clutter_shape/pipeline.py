@@ -24,11 +24,12 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Literal
 
+from clutter_shape.dataset.cloud import fuse_scene
 from clutter_shape.dataset.predictions import Segmentation, ViewMaskSet, save_view_masks
 from clutter_shape.dataset.reader import SceneData, load_scene
 from clutter_shape.dataset.shape_predictions import EstimatedObject, save_estimates
 from clutter_shape.errors import ClutterShapeError
-from clutter_shape.geometry.pointcloud import FusedCloud, fuse_scene
+from clutter_shape.geometry.pointcloud import FusedCloud
 
 PoseMode = Literal["estimated", "known"]
 Method = Literal["ours", "direct"]

@@ -46,8 +46,8 @@ def _simulate(out: Path, seed: int, objects: str) -> Path:
 
 def run(args: argparse.Namespace) -> int:
     from clutter_shape.atomic_io import atomic_write
+    from clutter_shape.dataset.cloud import fuse_scene
     from clutter_shape.dataset.reader import is_scene, load_scene
-    from clutter_shape.geometry.pointcloud import fuse_scene
     from clutter_shape.pipeline import Pipeline, PipelineConfig
     from clutter_shape.report.html import report_html
     from clutter_shape.report.objects import object_rows, scene_table_iii

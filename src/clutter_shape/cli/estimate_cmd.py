@@ -165,7 +165,7 @@ def _apart(jobs: list[tuple[Path, Path | None, Path]]) -> list[tuple[Path, Path 
 
 
 def run(args: argparse.Namespace) -> int:
-    from clutter_shape.geometry.pointcloud import fuse_scene
+    from clutter_shape.dataset.cloud import fuse_scene
     from clutter_shape.shape.estimate import ShapeEstimator, renumbered, segmentation_from_truth, segments_of
     from clutter_shape.shape.model_io import SHIPPED_SHAPE_MODEL
     from clutter_shape.shape.pose import KnownPose
@@ -231,7 +231,9 @@ def run(args: argparse.Namespace) -> int:
     total_objects = total_skipped = 0
     for scene_dir, seg_dir, pred_dir in tqdm(jobs, desc="estimate", unit="scene", disable=args.quiet or len(jobs) < 2):
         scene = load_scene(scene_dir)
-        truth = fuse_scene(scene) if seg_dir is None or estimated is None else None  # the masks' labels
+        truth = (
+            fuse_scene(scene, with_labels=True) if seg_dir is None or estimated is None else None
+        )  # the masks' labels
         if seg_dir is None:
             if scene.objects is None:
                 raise ClutterShapeError(f"{scene_dir}: --segmentation gt needs scene_objects.json")

@@ -7,10 +7,10 @@ from pathlib import Path
 
 from PIL import Image
 
+from clutter_shape.dataset.cloud import fuse_scene
 from clutter_shape.dataset.files import atomic_write
 from clutter_shape.dataset.reader import load_scene
 from clutter_shape.errors import ClutterShapeError
-from clutter_shape.geometry.pointcloud import fuse_scene
 from clutter_shape.viz.preview import preview_image
 
 
@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
         masks = load_view_masks(args.masks, (len(scene.views), camera.height, camera.width), len(CATEGORY_NAMES))
         image = masks_image(scene, masks, load_segmentation(args.masks, len(CATEGORY_NAMES)), args.tile_width)
         return _write(args, image, f"{len(scene.views)} views with {len(masks.category)} masks")
-    cloud = fuse_scene(scene)
+    cloud = fuse_scene(scene, with_labels=True)
     if args.pred is not None:
         from clutter_shape.dataset.shape_predictions import load_estimates
         from clutter_shape.viz.preview import shapes_image

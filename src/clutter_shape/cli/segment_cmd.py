@@ -9,10 +9,11 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from clutter_shape.dataset.cloud import fuse_scene
 from clutter_shape.dataset.predictions import SEGMENTATION, Segmentation, save_segmentation, save_view_masks
 from clutter_shape.dataset.reader import SceneData, is_scene, load_scene, scene_dirs
 from clutter_shape.errors import ClutterShapeError
-from clutter_shape.geometry.pointcloud import FusedCloud, fuse_scene
+from clutter_shape.geometry.pointcloud import FusedCloud
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

@@ -13,6 +13,18 @@ from clutter_shape.errors import ClutterShapeError
 SEGMENTATION = "segmentation.npz"
 
 
+def renumbered_labels(labels: np.ndarray, ids: np.ndarray | list[int]) -> np.ndarray:
+    """``labels`` (any shape; instance ids, -1 none) with each id of ``ids`` replaced by its
+    position in ``ids`` and every other label by -1 (int64): the one renumbering of instance
+    labels that the segmentations, the estimates and the metrics all use."""
+    ids = np.asarray(ids, dtype=np.int64)
+    labels = np.asarray(labels)
+    size = max(int(labels.max(initial=-1)), int(ids.max(initial=-1))) + 2
+    remap = np.full(size, -1, dtype=np.int64)
+    remap[ids] = np.arange(len(ids))
+    return np.where(labels >= 0, remap[np.maximum(labels, 0)], -1)
+
+
 @dataclass(frozen=True, eq=False)
 class Segmentation:
     points: np.ndarray

@@ -22,13 +22,14 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from clutter_shape.dataset.cloud import fuse_scene
 from clutter_shape.dataset.reader import load_scene
 from clutter_shape.dataset.shape_predictions import load_estimates
 from clutter_shape.errors import ClutterShapeError
 from clutter_shape.evaluation.pose_eval import category_box_iou
 from clutter_shape.evaluation.segmentation_ap import SegmentationAPConfig
 from clutter_shape.evaluation.segmentation_eval import find_prediction_dirs
-from clutter_shape.geometry.pointcloud import FusionConfig, fuse_scene
+from clutter_shape.geometry.pointcloud import FusionConfig
 from clutter_shape.objects.categories import CATEGORY_NAMES
 
 BOX_THRESHOLDS: tuple[float, ...] = tuple(round(0.10 + 0.05 * k, 2) for k in range(10))
@@ -105,7 +106,7 @@ def scene_box_counts(
     if scene.objects is None:
         raise ClutterShapeError(f"{scene_dir}: Table III needs scene_objects.json (true boxes)")
     every = load_estimates(pred_dir, scene_dir.name)
-    labels = fuse_scene(scene, fusion).labels  # the fused cloud's points of each object
+    labels = fuse_scene(scene, fusion, with_labels=True).labels  # the fused cloud's points of each object
     sizes = np.bincount(labels[labels >= 0], minlength=max((o.inst_id for o in scene.objects), default=0) + 1)
     truth = [(o.category, o.T_world_obj, np.asarray(o.extent)) for o in scene.objects]
     counted = np.array([sizes[o.inst_id] >= config.min_gt_points for o in scene.objects], dtype=bool)

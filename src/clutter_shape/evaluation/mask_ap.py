@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from clutter_shape.dataset.predictions import VIEW_MASKS, load_view_masks
+from clutter_shape.dataset.predictions import VIEW_MASKS, load_view_masks, renumbered_labels
 from clutter_shape.dataset.reader import load_scene
 from clutter_shape.evaluation.segmentation_ap import (
     SceneInstances,
@@ -57,9 +57,6 @@ def evaluate_view_masks(split_dir: Path, pred_root: Path, progress: bool = True)
         categories = {o.inst_id: category_id(o.category) for o in scene.objects or []}
         for k, view in enumerate(scene.views):
             mine = np.flatnonzero(found.view == k)
-            remap = np.full(len(found.category) + 1, -1, dtype=np.int64)
-            remap[mine] = np.arange(len(mine))
-            labels = found.labels[k].astype(np.int64)
-            predicted = np.where(labels >= 0, remap[np.maximum(labels, 0)], -1)
+            predicted = renumbered_labels(found.labels[k], mine)
             views.append(view_instances(predicted, found.category[mine], found.score[mine], view.labels, categories))
     return segmentation_ap(views, CATEGORY_NAMES, SegmentationAPConfig(min_gt_points=MIN_MASK_PIXELS))

@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from clutter_shape.dataset.predictions import renumbered_labels
+
 MAP_THRESHOLDS: tuple[float, ...] = tuple(round(0.5 + 0.05 * i, 2) for i in range(10))
 
 
@@ -97,9 +99,7 @@ def prepare_scene(scene: SceneInstances) -> PreparedScene:
     """The point IoU of every prediction with every ground-truth instance, whose ids are
     ``gt_ids`` (ascending) with categories ``gt_cat`` and sizes ``gt_size``."""
     gt_ids = np.array(sorted(scene.gt_category), dtype=np.int64)
-    remap = np.full(int(max(gt_ids.max(initial=-1), scene.gt_instance.max(initial=-1))) + 2, -1, dtype=np.int64)
-    remap[gt_ids] = np.arange(len(gt_ids))
-    gt = np.where(scene.gt_instance >= 0, remap[np.maximum(scene.gt_instance, 0)], -1)
+    gt = renumbered_labels(scene.gt_instance, gt_ids)
     iou, gt_size = iou_matrix(scene.pred_instance, gt, len(scene.pred_category), len(gt_ids))
     gt_cat = np.array([scene.gt_category[int(g)] for g in gt_ids], dtype=np.int64)
     return PreparedScene(iou=iou, gt_ids=gt_ids, gt_cat=gt_cat, gt_size=gt_size, scene=scene)

@@ -8,6 +8,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from tqdm import tqdm
 
+from clutter_shape.dataset.cloud import load_sample
 from clutter_shape.dataset.predictions import Segmentation, load_segmentation
 from clutter_shape.dataset.reader import scene_dirs
 from clutter_shape.errors import ClutterShapeError
@@ -20,7 +21,6 @@ from clutter_shape.evaluation.segmentation_ap import (
 )
 from clutter_shape.geometry.pointcloud import FusionConfig
 from clutter_shape.objects.categories import CATEGORY_NAMES
-from clutter_shape.segmentation.samples import load_sample
 
 
 def predictions_on_cloud(points: np.ndarray, prediction: Segmentation, voxel_size: float) -> np.ndarray:

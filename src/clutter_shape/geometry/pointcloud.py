@@ -1,25 +1,28 @@
-"""The fused observed cloud (spec section 4): every view's depth back-projected to the
-world, cropped to the workspace, table removed, voxel-downsampled. All numpy, no loops
-over points.
+"""The fused observed cloud (spec section 4) from arrays: every view's world points cropped
+to the workspace, table removed, voxel-downsampled. All numpy, no loops over points. A
+scene's views are read and back-projected by ``dataset.cloud.fuse_scene``, which calls this.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Iterable
+from dataclasses import dataclass
 
 import numpy as np
 
-from clutter_shape.dataset.reader import SceneData, ViewData
-from clutter_shape.errors import ClutterShapeError
 from clutter_shape.geometry.voxels import unique_rows, voxel_cells
-from clutter_shape.sim.config import WorkspaceConfig
+
+WORKSPACE_SIZE = (0.4, 0.4)
+"""Inner size (x, y) of the workspace walls, centred on the origin, metres: where the
+simulator drops its objects (``sim.config.WorkspaceConfig``) and what the fused cloud is
+cropped around."""
 
 
 @dataclass(frozen=True)
 class FusionConfig:
     """Defaults of the fused cloud; metres, world frame (z up, table top z = 0)."""
 
-    workspace: WorkspaceConfig = field(default_factory=WorkspaceConfig)
+    workspace_size: tuple[float, float] = WORKSPACE_SIZE
     """The workspace the cloud is cropped to (the simulator's, by default)."""
     margin: float = 0.1
     """How far past the workspace walls the crop reaches: an object whose centre stays in
@@ -39,13 +42,13 @@ class FusionConfig:
     @property
     def crop_min(self) -> np.ndarray:
         """(3,) lower corner of the kept box."""
-        half = np.asarray(self.workspace.size) / 2 + self.margin
+        half = np.asarray(self.workspace_size) / 2 + self.margin
         return np.array([-half[0], -half[1], self.table_clearance])
 
     @property
     def crop_max(self) -> np.ndarray:
         """(3,) upper corner of the kept box."""
-        half = np.asarray(self.workspace.size) / 2 + self.margin
+        half = np.asarray(self.workspace_size) / 2 + self.margin
         return np.array([half[0], half[1], self.max_height])
 
 
@@ -66,17 +69,6 @@ class FusedCloud:
 
     def __len__(self) -> int:
         return len(self.points)
-
-
-def backproject_view(view: ViewData, with_labels: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """World points (n, 3) float64, colours (n, 3) uint8 and labels (n,) int32 of one view's valid pixels."""
-    points, pixels = view.camera.backproject(view.depth)
-    colors = view.rgb.reshape(-1, 3)[pixels]
-    if with_labels:
-        labels = view.labels.reshape(-1)[pixels]
-    else:
-        labels = np.full(len(pixels), -1, dtype=np.int32)
-    return points, colors, labels
 
 
 def table_cut(points: np.ndarray, config: FusionConfig) -> float:
@@ -126,28 +118,30 @@ def voxel_downsample(
     return centroids, mean_colors, majority, counts.astype(np.int32)
 
 
-def fuse_scene(scene: SceneData, config: FusionConfig | None = None, with_labels: bool = True) -> FusedCloud:
-    """The fused observed cloud of a scene, with ground-truth labels when it has masks,
-    cropped to the configured workspace or to the scene's own (a capture's)."""
+def fuse_views(
+    views: Iterable[tuple[np.ndarray, np.ndarray, np.ndarray]],
+    config: FusionConfig | None = None,
+    workspace: tuple[float, float, float, float] | None = None,
+) -> tuple[FusedCloud, int]:
+    """The fused cloud of several views' world points (n_k, 3), colours (n_k, 3) and labels
+    (n_k,) (-1: none): each view's table cut, the crop, the voxel means. ``workspace``:
+    (xmin, xmax, ymin, ymax) instead of the configured box (a capture's own). Also returns
+    how many points lay on the table or above it inside the box: none means the depth is in
+    other units or the cameras look elsewhere (the caller names the scene)."""
     config = config or FusionConfig()
     crop_min, crop_max = config.crop_min.copy(), config.crop_max.copy()
-    if scene.workspace is not None:  # a capture's own box (spec section 1b)
-        crop_min[:2], crop_max[:2] = scene.workspace[0::2], scene.workspace[1::2]
+    if workspace is not None:
+        crop_min[:2], crop_max[:2] = workspace[0::2], workspace[1::2]
     parts, on_table = [], 0
     table_low = np.array([*crop_min[:2], -config.table_noise_window])
-    for view in scene.views:
-        points, colors, labels = backproject_view(view, with_labels)
+    for points, colors, labels in views:
         lower = crop_min.copy()
         lower[2] = table_cut(points, config)
         keep = crop(points, lower, crop_max)
         on_table += int(np.count_nonzero(crop(points, table_low, crop_max)))
         parts.append((points[keep], colors[keep], labels[keep]))
-    if on_table == 0:  # not even the table: the depth is in other units, or the cameras elsewhere
-        depths = np.concatenate([view.depth[view.depth > 0] for view in scene.views])
-        raise ClutterShapeError(
-            f"{scene.path}: no measured depth falls on the workspace (median depth {np.median(depths):.3g} m with "
-            f"depth_scale {scene.views[0].depth_scale:g}): is depth_scale right?"
-        )
+    if not parts:
+        parts = [(np.zeros((0, 3)), np.zeros((0, 3), np.uint8), np.zeros(0, np.int32))]
     points = np.concatenate([p[0] for p in parts])
     colors = np.concatenate([p[1] for p in parts])
     labels = np.concatenate([p[2] for p in parts])
@@ -155,6 +149,7 @@ def fuse_scene(scene: SceneData, config: FusionConfig | None = None, with_labels
         points, colors, labels, counts = voxel_downsample(points, colors, labels, config.voxel_size)
     else:
         counts = np.ones(len(points), dtype=np.int32)
-    return FusedCloud(
+    cloud = FusedCloud(
         points=points.astype(np.float32), colors=colors.astype(np.uint8), labels=labels.astype(np.int32), counts=counts
     )
+    return cloud, on_table

@@ -17,11 +17,11 @@ import torch
 from scipy.spatial import cKDTree
 from torch import nn
 
+from clutter_shape.dataset.cloud import CloudSample
 from clutter_shape.geometry.eigen3 import smallest_eigenvector, symmetric_eigenvalues
 from clutter_shape.geometry.transforms import MIRROR_X, rotation_z
 from clutter_shape.segmentation.augment import is_identity, stretch_factors
 from clutter_shape.segmentation.config import RefineConfig
-from clutter_shape.segmentation.samples import CloudSample
 from clutter_shape.training.prefetch import prefetched
 
 LOCAL_SCALE = 0.1

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
+from clutter_shape.dataset.cloud import CloudSample, load_samples
 from clutter_shape.evaluation.segmentation_ap import SceneInstances, segmentation_ap
 from clutter_shape.geometry.transforms import MIRROR_X, rotation_z
 from clutter_shape.objects.categories import CATEGORY_NAMES
@@ -32,7 +33,6 @@ from clutter_shape.segmentation.model_io import save_model
 from clutter_shape.segmentation.pointnet import PointSegNet, estimate_normals, hierarchy_tensors, input_features
 from clutter_shape.segmentation.predict import PointOutputs, instances_from_outputs, instances_from_proposals
 from clutter_shape.segmentation.refine import ProposalExamples, ProposalNet, score_proposals, train_refiner
-from clutter_shape.segmentation.samples import CloudSample, load_samples
 from clutter_shape.training import Batch, Epochs, Fit, Once, Run, fit
 from clutter_shape.training.tuning import tuning_row
 

@@ -11,7 +11,7 @@ import numpy as np
 import scipy.sparse as sparse
 import torch
 
-from clutter_shape.dataset.predictions import Segmentation
+from clutter_shape.dataset.predictions import Segmentation, renumbered_labels
 from clutter_shape.dataset.shape_predictions import EstimatedObject
 from clutter_shape.errors import ClutterShapeError
 from clutter_shape.geometry.pointcloud import FusedCloud
@@ -51,9 +51,7 @@ def segments_of(segmentation: Segmentation) -> list[Segment]:
 def segmentation_from_truth(cloud: FusedCloud, categories: dict[int, str]) -> Segmentation:
     """Ground-truth segmentation of a fused cloud: one instance per labelled inst_id (score 1)."""
     ids = np.array(sorted(int(i) for i in np.unique(cloud.labels) if i >= 0), dtype=np.int64)
-    remap = np.full(int(cloud.labels.max(initial=-1)) + 2, -1, dtype=np.int64)
-    remap[ids] = np.arange(len(ids))
-    instance = np.where(cloud.labels >= 0, remap[np.maximum(cloud.labels, 0)], -1)
+    instance = renumbered_labels(cloud.labels, ids)
     missing = [int(i) for i in ids if int(i) not in categories]
     if missing:
         raise ClutterShapeError(f"the masks show instances {missing} that scene_objects.json does not list")
@@ -205,9 +203,7 @@ def canonical_points(segments: list[Segment], poses: list[np.ndarray]) -> list[n
 
 def renumbered(segmentation: Segmentation, kept: list[int]) -> Segmentation:
     """The segmentation restricted to the kept instances, numbered as the objects."""
-    remap = np.full(len(segmentation.instance_category) + 1, -1, dtype=np.int64)
-    remap[np.asarray(kept, dtype=np.int64)] = np.arange(len(kept))
-    instance = np.where(segmentation.instance >= 0, remap[np.maximum(segmentation.instance, 0)], -1)
+    instance = renumbered_labels(segmentation.instance, kept)
     kept_array = np.asarray(kept, dtype=np.int64)
     return Segmentation(
         points=segmentation.points,

@@ -14,9 +14,10 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from clutter_shape.dataset.cloud import fuse_scene
 from clutter_shape.dataset.reader import load_scene
 from clutter_shape.errors import ClutterShapeError
-from clutter_shape.geometry.pointcloud import FusionConfig, fuse_scene
+from clutter_shape.geometry.pointcloud import FusionConfig
 from clutter_shape.geometry.transforms import invert_transform, transform_points
 
 
@@ -41,7 +42,7 @@ def scene_shape_samples(
     scene = load_scene(scene_dir)
     if scene.objects is None:
         raise ClutterShapeError(f"{scene_dir}: no scene_objects.json, so no true poses and shapes")
-    cloud = fuse_scene(scene, fusion)
+    cloud = fuse_scene(scene, fusion, with_labels=True)
     shapes = scene.gt_shapes
     samples = []
     for obj in scene.objects:

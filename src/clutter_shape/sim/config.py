@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 
+from clutter_shape.geometry.pointcloud import WORKSPACE_SIZE
 from clutter_shape.objects.deformation import DeformationConfig
 from clutter_shape.sim.rig import RigConfig
 from clutter_shape.sim.sensor import SensorConfig
@@ -17,7 +18,7 @@ from clutter_shape.sim.sensor import SensorConfig
 class WorkspaceConfig:
     """The walled area objects are dropped into; the table top is z = 0."""
 
-    size: tuple[float, float] = (0.4, 0.4)
+    size: tuple[float, float] = WORKSPACE_SIZE
     """Inner size (x, y) of the walls, centred on the origin, metres."""
     wall_height: float = 0.3
     wall_thickness: float = 0.02

@@ -17,8 +17,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from clutter_shape.dataset.cloud import fuse_scene
 from clutter_shape.dataset.reader import ViewData, load_scene
-from clutter_shape.geometry.pointcloud import fuse_scene
 from clutter_shape.geometry.projection import ProjectionConfig, project_to_view
 
 

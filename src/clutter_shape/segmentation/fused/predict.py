@@ -8,10 +8,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from clutter_shape.dataset.cloud import CloudSample, fuse_scene
 from clutter_shape.dataset.predictions import Segmentation
 from clutter_shape.dataset.reader import SceneData
 from clutter_shape.errors import ClutterShapeError
-from clutter_shape.geometry.pointcloud import FusedCloud, fuse_scene
+from clutter_shape.geometry.pointcloud import FusedCloud
 from clutter_shape.objects.library import file_sha256
 from clutter_shape.segmentation.fused.carry import point_context
 from clutter_shape.segmentation.fused.naming import RefinerNaming, refine_instances
@@ -21,7 +22,6 @@ from clutter_shape.segmentation.predict import PointOutputs, PointSegmenter
 from clutter_shape.segmentation.rgb.config import MergeConfig
 from clutter_shape.segmentation.rgb.detect import ViewMasks
 from clutter_shape.segmentation.rgb.predict import RGBSegmenter
-from clutter_shape.segmentation.samples import CloudSample
 
 
 def check_point_model(start: dict, point_model: Path | None, model: Path | None) -> None:

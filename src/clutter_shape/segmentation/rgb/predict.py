@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from clutter_shape.dataset.cloud import CloudSample
 from clutter_shape.dataset.predictions import Segmentation
 from clutter_shape.dataset.reader import SceneData
 from clutter_shape.errors import ClutterShapeError
@@ -19,7 +20,6 @@ from clutter_shape.segmentation.rgb.detect import ViewMasks, detect
 from clutter_shape.segmentation.rgb.merge import merge_partitions, partitions, segmentation_from_partitions
 from clutter_shape.segmentation.rgb.model_io import load_rgb_model
 from clutter_shape.segmentation.rgb.naming import name_masks
-from clutter_shape.segmentation.samples import CloudSample
 
 
 class RGBSegmenter:

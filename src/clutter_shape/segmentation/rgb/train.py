@@ -12,6 +12,7 @@ import numpy as np
 import torch
 
 from clutter_shape.dataset import layout
+from clutter_shape.dataset.cloud import load_sample
 from clutter_shape.dataset.reader import load_scene
 from clutter_shape.errors import ClutterShapeError
 from clutter_shape.evaluation.mask_ap import view_instances
@@ -26,7 +27,6 @@ from clutter_shape.segmentation.rgb.naming import MaskClassifier, train_mask_cla
 from clutter_shape.segmentation.rgb.network import ImageInstanceNet
 from clutter_shape.segmentation.rgb.predict import RGBSegmenter
 from clutter_shape.segmentation.rgb.targets import build_targets, losses
-from clutter_shape.segmentation.samples import load_sample
 from clutter_shape.training import Batch, Epochs, Fit, Once, Run, fit
 from clutter_shape.training.tuning import tuning_row
 

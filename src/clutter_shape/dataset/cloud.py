@@ -1,4 +1,12 @@
-"""Training samples: fused clouds with per-point instance and category targets."""
+"""A scene's fused observed cloud (spec section 4), read from its views, and the same cloud
+with its ground truth attached for training and evaluation.
+
+``fuse_scene`` reads and back-projects the views and hands the points to
+``geometry.pointcloud.fuse_views``. It attaches the ground-truth instance labels of the
+visible masks only when asked (``with_labels=True``): a predictor's cloud carries none, so
+new code cannot learn from the truth by accident. ``load_sample`` is the cloud with its
+labels and their categories, the one place training and evaluation read that truth from.
+"""
 
 from __future__ import annotations
 
@@ -8,10 +16,36 @@ from pathlib import Path
 
 import numpy as np
 
-from clutter_shape.dataset.reader import load_scene
+from clutter_shape.dataset.reader import SceneData, ViewData, load_scene
 from clutter_shape.errors import ClutterShapeError
-from clutter_shape.geometry.pointcloud import FusedCloud, FusionConfig, fuse_scene
+from clutter_shape.geometry.pointcloud import FusedCloud, FusionConfig, fuse_views
 from clutter_shape.objects.categories import category_id
+
+
+def backproject_view(view: ViewData, with_labels: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """World points (n, 3) float64, colours (n, 3) uint8 and labels (n,) int32 (-1 without
+    ``with_labels``) of one view's valid pixels."""
+    points, pixels = view.camera.backproject(view.depth)
+    colors = view.rgb.reshape(-1, 3)[pixels]
+    if with_labels:
+        labels = view.labels.reshape(-1)[pixels]
+    else:
+        labels = np.full(len(pixels), -1, dtype=np.int32)
+    return points, colors, labels
+
+
+def fuse_scene(scene: SceneData, config: FusionConfig | None = None, with_labels: bool = False) -> FusedCloud:
+    """The fused observed cloud of a scene, cropped to the configured workspace or to the
+    scene's own (a capture's); with ``with_labels``, each point's ground-truth instance from
+    the visible masks (-1 otherwise, and for a scene without masks)."""
+    cloud, on_table = fuse_views((backproject_view(view, with_labels) for view in scene.views), config, scene.workspace)
+    if on_table == 0:  # not even the table: the depth is in other units, or the cameras elsewhere
+        depths = np.concatenate([view.depth[view.depth > 0] for view in scene.views])
+        raise ClutterShapeError(
+            f"{scene.path}: no measured depth falls on the workspace (median depth {np.median(depths):.3g} m with "
+            f"depth_scale {scene.views[0].depth_scale:g}): is depth_scale right?"
+        )
+    return cloud
 
 
 @dataclass(frozen=True, eq=False)
@@ -59,7 +93,7 @@ def load_sample(scene_dir: Path, fusion: FusionConfig | None = None) -> CloudSam
     scene = load_scene(scene_dir)
     if scene.objects is None:
         raise ClutterShapeError(f"{scene_dir}: no scene_objects.json, so no ground-truth categories")
-    cloud = fuse_scene(scene, fusion)
+    cloud = fuse_scene(scene, fusion, with_labels=True)
     categories = {obj.inst_id: category_id(obj.category) for obj in scene.objects}
     return sample_from_cloud(scene.name, cloud, categories)
 
