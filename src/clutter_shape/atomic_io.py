@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import glob
 import os
 import tempfile
 from collections.abc import Iterator
@@ -20,8 +21,12 @@ def _umask() -> int:
 def atomic_write(path: Path) -> Iterator[BinaryIO]:
     """Open a temporary file beside ``path`` for writing; rename it over ``path`` when the
     block succeeds, delete it when it fails. Readers see the old file or the new one,
-    never a part. The file gets the usual permissions (0666 less the umask)."""
+    never a part. The file gets the usual permissions (0666 less the umask). A temporary
+    that a killed write of the same file left behind is deleted first."""
     path = Path(path)
+    for stale in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):  # left by a killed write of this file
+        with contextlib.suppress(OSError):
+            stale.unlink()
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as handle:

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from clutter_shape.objects.library import DEFAULT_SIMULATION_LIBRARY, absolute_library_spec
+from clutter_shape.sim.backends import BACKENDS
 from clutter_shape.sim.config import SimulationConfig
 from clutter_shape.sim.generate import PRESETS, generate_split, parse_object_range
 from clutter_shape.sim.sensor import SENSOR_KINDS, SensorConfig
@@ -48,6 +49,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "or ideal (the renderer's exact images)",
     )
     parser.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    parser.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        default="process",
+        help="process: a pool of --workers processes on this machine (the default); ray: Ray tasks, on a local "
+        "Ray with --workers CPUs or on the cluster at --address (the same files either way)",
+    )
+    parser.add_argument(
+        "--address",
+        help="with --backend ray: the cluster's HOST:PORT (or 'auto'); every node must see OUT and have "
+        "clutter-shape installed",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(run=run)
 
@@ -68,6 +81,8 @@ def run(args: argparse.Namespace) -> int:
         workers=args.workers,
         config=config,
         progress=not args.quiet,
+        backend=args.backend,
+        address=args.address,
     )
     print(f"{args.out / args.split}: {len(done)} new scene(s), {args.scenes - len(done)} already complete")
     return 0

@@ -2,26 +2,19 @@
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import os
 import re
 import shutil
-import signal
-from collections.abc import Iterator
-from dataclasses import dataclass
-from multiprocessing import util as mp_util
 from pathlib import Path
 
-import numpy as np
 from tqdm import tqdm
 
 from clutter_shape.dataset import layout
 from clutter_shape.dataset.manifest import new_manifest, register_split
-from clutter_shape.dataset.writer import write_scene
 from clutter_shape.errors import ClutterShapeError
 from clutter_shape.objects.library import InstanceSet, load_library
+from clutter_shape.sim.backends import BACKENDS, Backend, GenerationJob, run_scenes
 from clutter_shape.sim.config import SimulationConfig
-from clutter_shape.sim.simulator import Simulator, scene_seed
 
 PRESETS: dict[str, tuple[int, int]] = {"easy": (5, 5), "normal": (10, 10), "hard": (15, 15), "random": (5, 15)}
 """Object counts of the paper's clutter levels."""
@@ -57,48 +50,6 @@ def default_instances(split: str) -> InstanceSet:
     return "test" if split.startswith("test") else "train"
 
 
-@dataclass(frozen=True)
-class GenerationJob:
-    """Everything a worker needs to make scenes of one split."""
-
-    split_dir: Path
-    library_path: str | None
-    instances: InstanceSet
-    objects: tuple[int, int]
-    seed: int
-    config: SimulationConfig
-    parent_pid: int
-    """The generating process: a worker whose parent changed takes no new scene."""
-
-
-SCENES_PER_PROCESS = 20
-"""Scenes a worker process makes before it is replaced (bounds its memory near 1 GB)."""
-
-_WORKER: tuple[GenerationJob, Simulator] | None = None
-
-
-def _init_worker(job: GenerationJob) -> None:
-    global _WORKER
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
-    simulator = Simulator(load_library(job.library_path), job.instances, job.config)
-    _WORKER = (job, simulator)
-    # Pool workers leave through os._exit: close the simulator (its temporary textures)
-    # in multiprocessing's own exit hook.
-    mp_util.Finalize(simulator, simulator.close, exitpriority=10)
-
-
-def _make_scene(index: int) -> int:
-    assert _WORKER is not None, "worker not initialised"
-    job, simulator = _WORKER
-    if os.getppid() != job.parent_pid:  # the run was killed: take no new scene (idle workers end on EOF)
-        os._exit(1)
-    low, high = job.objects
-    count = int(np.random.default_rng([job.seed, index, 1]).integers(low, high + 1))
-    record = simulator.simulate(count, scene_seed(job.seed, index))
-    write_scene(job.split_dir, index, record, job.config.rig.depth_scale)
-    return index
-
-
 def _remove_stale_temporaries(split_dir: Path) -> None:
     """Delete half-written scenes of runs that are no longer alive."""
     for path in split_dir.glob(f"{layout.TMP_PREFIX}*"):
@@ -118,25 +69,6 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def _run(job: GenerationJob, todo: list[int], workers: int) -> Iterator[int]:
-    """Make the scenes in worker processes, which are replaced every ``SCENES_PER_PROCESS``
-    scenes: PyBullet never frees the vertex lists of visual shapes (about 40 MB a
-    scene), so a long-lived process would grow without bound."""
-    if not todo:
-        return
-    context = mp.get_context("spawn")  # no PyBullet state is inherited across a fork
-    processes = min(workers, len(todo))
-    pool = context.Pool(processes, _init_worker, (job,), maxtasksperchild=SCENES_PER_PROCESS)
-    try:
-        yield from pool.imap_unordered(_make_scene, todo)
-        pool.close()  # workers exit normally and run their exit hooks
-    except BaseException:
-        pool.terminate()
-        raise
-    finally:
-        pool.join()
-
-
 def generate_split(
     out: Path,
     split: str,
@@ -148,11 +80,14 @@ def generate_split(
     workers: int = 1,
     config: SimulationConfig | None = None,
     progress: bool = True,
+    backend: Backend = "process",
+    address: str | None = None,
 ) -> list[int]:
     """Write ``scenes`` scenes into ``out/split``, skipping complete ones; returns the new indices.
 
-    Scene ``i`` depends only on ``seed`` and ``i``: a resumed, a parallel and a serial run
-    write identical files.
+    Scene ``i`` depends only on ``seed`` and ``i``: a resumed, a parallel and a serial run,
+    and the process pool and Ray (``backend``, ``address``: ``sim.backends``), write
+    identical files.
     """
     config = config or SimulationConfig()
     if scenes < 1:
@@ -160,8 +95,12 @@ def generate_split(
     if workers < 1:
         raise ClutterShapeError(f"--workers must be at least 1, got {workers}")
     cpus = os.cpu_count() or 1
-    if workers > cpus:
+    if workers > cpus and address is None:
         raise ClutterShapeError(f"--workers {workers}: this machine has {cpus} CPUs (each worker needs one)")
+    if backend not in BACKENDS:
+        raise ClutterShapeError(f"--backend {backend!r}: expected one of {', '.join(BACKENDS)}")
+    if address is not None and backend != "ray":
+        raise ClutterShapeError("--address applies to --backend ray only")
     if not re.fullmatch(r"[A-Za-z0-9_][A-Za-z0-9_.-]*", split):
         raise ClutterShapeError(f"--split {split!r}: use letters, digits, '_', '-' and '.'")
     if seed < 0:
@@ -190,7 +129,7 @@ def generate_split(
     with tqdm(
         total=scenes, initial=scenes - len(todo), desc=f"simulate {split}", unit="scene", disable=not progress
     ) as bar:
-        for index in _run(job, todo, workers):
+        for index in run_scenes(job, todo, workers, backend, address):
             done.append(index)
             bar.update(1)
     return sorted(done)
