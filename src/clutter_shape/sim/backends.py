@@ -123,7 +123,8 @@ def run_ray(job: GenerationJob, todo: list[int], workers: int, address: str | No
             else:
                 ray.init(address=address, log_to_driver=False, logging_level="ERROR")
         except (ConnectionError, RuntimeError, ValueError) as exc:
-            raise ClutterShapeError(f"--address {address}: cannot reach a Ray cluster ({exc})") from None
+            where = f"--address {address}: cannot reach a Ray cluster" if address else "cannot start a local Ray"
+            raise ClutterShapeError(f"{where} ({str(exc).splitlines()[0][:200]})") from None
     pending: list = []
     try:
         task = ray.remote(num_cpus=1, max_calls=1)(_ray_chunk)
@@ -131,7 +132,12 @@ def run_ray(job: GenerationJob, todo: list[int], workers: int, address: str | No
         pending = [task.remote(job, todo[i : i + size]) for i in range(0, len(todo), size)]
         while pending:
             finished, pending = ray.wait(pending, num_returns=1)
-            yield from ray.get(finished[0])
+            try:
+                done = ray.get(finished[0])
+            except ray.exceptions.RayTaskError as exc:  # what a task raised, as the pool would raise it
+                cause = exc.cause if isinstance(exc.cause, ClutterShapeError) else None
+                raise cause or ClutterShapeError(f"a Ray task failed: {str(exc).splitlines()[0][:200]}") from None
+            yield from done
     except BaseException:
         for ref in pending:  # an interrupted run takes no new scene; written ones stay
             ray.cancel(ref, force=True)
