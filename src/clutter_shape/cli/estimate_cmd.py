@@ -231,18 +231,16 @@ def run(args: argparse.Namespace) -> int:
     total_objects = total_skipped = 0
     for scene_dir, seg_dir, pred_dir in tqdm(jobs, desc="estimate", unit="scene", disable=args.quiet or len(jobs) < 2):
         scene = load_scene(scene_dir)
-        truth = (
-            fuse_scene(scene, with_labels=True) if seg_dir is None or estimated is None else None
-        )  # the masks' labels
+        needs_truth = seg_dir is None or estimated is None  # the masks' labels: gt segments, known poses
+        truth = fuse_scene(scene, with_labels=True) if needs_truth else None
         if seg_dir is None:
             if scene.objects is None:
                 raise ClutterShapeError(f"{scene_dir}: --segmentation gt needs scene_objects.json")
             segmentation = segmentation_from_truth(truth, {o.inst_id: o.category for o in scene.objects})
         else:
             segmentation = load_segmentation(seg_dir, len(CATEGORY_NAMES))
-            check_same_scene(
-                segmentation, truth if truth is not None else fuse_scene(scene, with_labels=False), seg_dir
-            )
+            observed = truth if truth is not None else fuse_scene(scene)
+            check_same_scene(segmentation, observed, seg_dir)
         poses = estimated if estimated is not None else KnownPose(scene, truth)
         result = estimator.estimate(segments_of(segmentation), poses)
         save_estimates(

@@ -20,7 +20,7 @@ from clutter_shape.dataset.files import load_image, load_json, load_npz
 from clutter_shape.dataset.records import InstanceGT
 from clutter_shape.errors import ClutterShapeError
 from clutter_shape.geometry.camera import Camera
-from clutter_shape.objects.categories import CATEGORY_NAMES
+from clutter_shape.objects.categories import category_id
 
 _RGB_EXTENSIONS = ("png", "jpg", "jpeg", "tif")
 
@@ -276,12 +276,11 @@ def load_scene(path: str | Path) -> SceneData:
             seed = data.get("seed")  # type: ignore[union-attr]
         except (KeyError, TypeError, ValueError) as exc:
             raise ClutterShapeError(f"{objects_path}: malformed instance entry ({exc})") from None
-        unknown = [o for o in objects if o.category not in CATEGORY_NAMES]
-        if unknown:
-            raise ClutterShapeError(
-                f"{objects_path}: instance {unknown[0].inst_id} has unknown category {unknown[0].category!r} "
-                f"(known: {', '.join(CATEGORY_NAMES)})"
-            )
+        for obj in objects:
+            try:
+                category_id(obj.category)  # unknown categories fail here, with the known list
+            except ClutterShapeError as exc:
+                raise ClutterShapeError(f"{objects_path}: instance {obj.inst_id}: {exc}") from None
     return SceneData(path=path, views=views, objects=objects, seed=seed)
 
 

@@ -51,11 +51,18 @@ def chamfer_distance(
     tree_b = cKDTree(b) if tree_b is None else tree_b
     if samples is not None:
         a, b = strided(a, samples), strided(b, samples)
-    ab, _ = tree_b.query(a, workers=workers)
-    if float(np.mean(ab**2)) >= stop_at:
+    ab = squared_nearest(a, tree_b, workers)
+    if float(np.mean(ab)) >= stop_at:
         return np.inf
-    ba, _ = tree_a.query(b, workers=workers)
-    return float(_both_ways(ab**2, ba**2))
+    return float(_both_ways(ab, squared_nearest(b, tree_a, workers)))
+
+
+def squared_nearest(points: np.ndarray, tree: cKDTree, workers: int = -1) -> np.ndarray:
+    """(n,) squared distance of each of ``points`` (n, 3) to the nearest point of ``tree``:
+    one side of the chamfer distance, before its mean (the RGB branch's merging measures the
+    two sides of a pair at different times)."""
+    nearest, _ = tree.query(points, workers=workers)
+    return nearest**2
 
 
 def chamfer_torch(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:

@@ -250,8 +250,8 @@ class ObjectLibrary:
 
 
 MAX_OBJECT_SIZE = 0.5
-"""Metres: the largest extent a model may have (the workspace is 0.6 m across; the largest
-YCB model of the library, the Windex bottle, spans 0.27 m)."""
+"""Metres: the largest extent a model may have (the workspace is 0.4 m across, the fused
+cloud's crop 0.6 m; the largest YCB model of the library, the Windex bottle, spans 0.27 m)."""
 
 
 def _canonical_mesh(model: ObjectModel) -> ModelMesh:

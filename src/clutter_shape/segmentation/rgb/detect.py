@@ -114,7 +114,7 @@ def claimed_windows(
     maps to the same source position and weights), in a fraction of the time."""
     n, h2, w2 = probability.shape
     factor = size[0] // h2
-    if (h2 * factor, w2 * factor) != tuple(size) or size[1] // w2 != factor:
+    if (h2 * factor, w2 * factor) != tuple(size):
         full = F.interpolate(probability[None], size=size, mode="bilinear", align_corners=False)[0]
         whole = (slice(None), slice(None))
         return [(whole, claims) for claims in full > config.mask_threshold]

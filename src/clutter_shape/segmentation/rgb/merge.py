@@ -20,7 +20,7 @@ from scipy.spatial import cKDTree
 
 from clutter_shape.dataset.predictions import Segmentation
 from clutter_shape.dataset.reader import ViewData
-from clutter_shape.geometry.chamfer import strided
+from clutter_shape.geometry.chamfer import squared_nearest, strided
 from clutter_shape.geometry.projection import project_to_view
 from clutter_shape.segmentation.rgb.config import MergeConfig
 from clutter_shape.segmentation.rgb.detect import ViewMasks
@@ -189,11 +189,11 @@ def merge_partitions_at(
         a = source[i, j]
         b = j if a == i else i
         if level[i, j] == 0:
-            first = float(squared_nearest(sampled[a], trees[b]).mean())
+            first = float(squared_nearest(sampled[a], trees[b], workers=1).mean())
             known[i, j] = first
             distance[i, j] = max(first, distance[i, j]) if first < largest else np.inf
         else:
-            distance[i, j] = known[i, j] + squared_nearest(sampled[b], trees[a]).mean()
+            distance[i, j] = known[i, j] + squared_nearest(sampled[b], trees[a], workers=1).mean()
         level[i, j] += 1
 
     for i in range(n - 1):
@@ -203,16 +203,13 @@ def merge_partitions_at(
     while pending:
         masked = np.where(active[:, None] & active[None], distance, np.inf)
         i, j = np.unravel_index(int(np.argmin(masked)), masked.shape)
-        if level[i, j] < 2 and masked[i, j] < thresholds[pending[0]]:
-            step(i, j)  # it may not be the closest pair once known better: look again
+        if level[i, j] < 2 and masked[i, j] < largest:
+            step(i, j)  # a bound below some h: it may not be the closest pair once known better
             continue
         while pending and not masked[i, j] < thresholds[pending[0]]:
             results[pending.pop(0)] = [alive[k] for k in np.flatnonzero(active)]
         if not pending:
             break
-        if level[i, j] < 2:  # below the next h only as a bound
-            step(i, j)
-            continue
         a, b = alive[i], alive[j]
         alive[i] = a.united(b)
         trees[i] = cKDTree(cloud_points[alive[i].points])
@@ -224,13 +221,6 @@ def merge_partitions_at(
         others = np.flatnonzero(active)
         bound_row(i, others[others != i])
     return results
-
-
-def squared_nearest(points: np.ndarray, tree: cKDTree) -> np.ndarray:
-    """Squared distance of each of ``points`` to the nearest point of ``tree``: one side of the
-    chamfer distance (``geometry.chamfer``), queried on one thread (callers share pairs out)."""
-    nearest, _ = tree.query(points, workers=1)
-    return nearest**2
 
 
 def box_bounds(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
