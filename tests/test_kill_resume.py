@@ -1,10 +1,11 @@
-"""Nothing lost: `segment`, `estimate` and `predict` over a split, killed with SIGKILL at a
-random moment and run again, give the files of a run that was never interrupted (`simulate`:
-tests/test_generation.py; training: tests/test_training_engine.py and the shape and pose
-training tests).
+"""Nothing lost: `segment`, `estimate`, `predict` over a split and every `train`, killed with
+SIGKILL at a random moment and run again, give the files of a run that was never
+interrupted (`simulate`: tests/test_generation.py; the training engine alone:
+tests/test_training_engine.py).
 
 Each command writes a scene's files to their places atomically and its last file
-(segmentation.npz, objects.json) last, so a scene is either done or redone; the random
+(segmentation.npz, objects.json) last, so a scene is either done or redone; training
+rewrites its checkpoint atomically after every epoch and resumes from it. The random
 moment falls anywhere from the start to the end of the killed run's work.
 """
 
@@ -84,3 +85,47 @@ def test_a_killed_run_resumes_to_the_files_of_an_uninterrupted_one(name, tiny_da
     expected, resumed = contents(tmp_path / "whole"), contents(tmp_path / "killed")
     assert sorted(resumed) == sorted(expected)
     assert [k for k in expected if expected[k] != resumed[k]] == []
+
+
+TRAININGS = {
+    "shape": ["shape"],
+    "pose": ["pose"],
+    "direct-pose": ["direct-pose"],
+    "point": ["segmentation", "--method", "point", "--no-compile"],
+    "rgb": ["segmentation", "--method", "rgb"],
+    "fused": ["segmentation", "--method", "fused"],
+}
+RUN_KEYS = {"seconds", "resumed_after_epoch"}
+"""What a resumed training's record says of its runs rather than of its model."""
+
+
+def model_contents(path: Path) -> dict:
+    """A model file's payload without the record of how its runs went (loaded weights-only)."""
+    import torch
+
+    def strip(value: object) -> object:
+        if isinstance(value, dict):
+            return {k: strip(v) for k, v in value.items() if k not in RUN_KEYS}
+        if isinstance(value, list | tuple):
+            return [strip(v) for v in value]
+        if isinstance(value, torch.Tensor):
+            return ("tensor", value.dtype, tuple(value.shape), value.numpy().tobytes())
+        return value
+
+    return strip(torch.load(path, map_location="cpu", weights_only=True))
+
+
+@pytest.mark.parametrize("name", sorted(TRAININGS))
+def test_a_killed_training_resumes_to_the_weights_of_an_uninterrupted_one(name, tiny_dataset, tmp_path):
+    """Two epochs on two scenes: the kill falls in the data loading, an epoch, a one-shot
+    stage (refiner, classifier, tuning) or the writing of the model; the rerun resumes
+    from the last checkpoint (or starts afresh) and writes the same model bit for bit."""
+    train = ["train", *TRAININGS[name], tiny_dataset, "--epochs", "2", "--scenes", "2", "--val-scenes", "1"]
+    whole = run([*train, "--out", tmp_path / "whole.pt", "--quiet"])
+    moment = random.Random(f"{name}-train-kill").uniform(0.2, 0.95) * whole
+    run([*train, "--out", tmp_path / "killed.pt", "--quiet"], wait=moment)
+    run([*train, "--out", tmp_path / "killed.pt", "--quiet"])
+    assert model_contents(tmp_path / "killed.pt") == model_contents(tmp_path / "whole.pt")
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        ["whole.pt", "whole.pt.checkpoint", "killed.pt", "killed.pt.checkpoint"]
+    )

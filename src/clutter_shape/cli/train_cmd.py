@@ -134,6 +134,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help=f"segmentation, fused: the paper's lambda in L_seg = L_ce - lambda (L_p + L_r + L_s) (default "
         f"{FusionConfig().lam:g}; 0 keeps the cross-entropy alone)",
     )
+    parser.add_argument(
+        "--ddp",
+        action="store_true",
+        help="data-parallel training (PyTorch DDP) over the processes torchrun starts: gloo on cpu, NCCL on cuda "
+        "(a GPU a process); rank 0 writes MODEL and reports (README, Training on a cluster)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.set_defaults(run=run)
 
@@ -159,6 +165,26 @@ def _trainer_options(args: argparse.Namespace) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Check the options, then train (with ``--ddp``: this process's rank of the run)."""
+    _check(args)
+    if not args.ddp:
+        return _train(args)
+    from clutter_shape.torch_io import check_device
+    from clutter_shape.training import distributed
+
+    check_device(args.device)
+    distributed.start(args.device)
+    args.quiet = args.quiet or not distributed.is_main()
+    try:
+        return _train(args)
+    except distributed.WorkerFinished:  # rank 0 finishes the run
+        return 0
+    finally:
+        distributed.stop()
+
+
+def _check(args: argparse.Namespace) -> None:
+    """One-line errors for options that do not go together or name nothing."""
     for name in ("epochs", "scenes", "val_scenes"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             raise ClutterShapeError(f"--{name.replace('_', '-')} must be at least 1")
@@ -207,6 +233,10 @@ def run(args: argparse.Namespace) -> int:
             raise ClutterShapeError(f"--tune-also applies to segmentation only ({args.task} has nothing to tune)")
         if args.templates is not None and args.task != "shape":
             raise ClutterShapeError("--templates applies to shape only")
+
+
+def _train(args: argparse.Namespace) -> int:
+    if args.task in ("shape", "pose", "direct-pose"):
         return _train_shape(args) if args.task == "shape" else _train_pose(args)
     if args.method in ("rgb", "fused"):
         return _train_rgb(args)

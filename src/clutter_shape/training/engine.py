@@ -13,8 +13,9 @@ and hands ``fit`` its stages in order:
 
 A rerun with the same settings resumes from the checkpoint; the elapsed time adds up over
 the runs. The engine owns the device, the epoch's example order and batching, the optimiser
-step and the checkpoint, so a data-parallel wrapper (torch DDP) would slot in there: shard
-``order`` by rank, wrap the network, save on rank 0 (not done: training is CPU-first).
+step and the checkpoint; under a process group (``train --ddp`` by torchrun) it trains the
+epoch stages data-parallel (``training.distributed``): each rank steps on its share of every
+batch, rank 0 alone validates, runs the one-shot stages, writes and prints.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ import json
 import operator
 import time
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -35,8 +36,10 @@ from tqdm import tqdm
 from clutter_shape.dataset.reader import some_scenes, train_val_scenes, val_scenes
 from clutter_shape.errors import ClutterShapeError
 from clutter_shape.torch_io import check_device
+from clutter_shape.training import distributed
 from clutter_shape.training.checkpoint import checkpoint_path, read_checkpoint, refuse_resume, write_checkpoint
 from clutter_shape.training.compiled import for_training
+from clutter_shape.training.global_norm import globalise_batch_norms
 
 
 @contextlib.contextmanager
@@ -95,6 +98,7 @@ class Run:
     def open(cls, dataset: Path, out: Path, train: Any, progress: bool = True, tune_also: Sequence[Path] = ()) -> Run:
         """Check the device and pick the split (``train.max_train_scenes``, ``train.val_scenes``)."""
         check_device(train.device)
+        progress = progress and distributed.is_main()
         train_dirs, val_dirs = train_val_scenes(dataset, train.max_train_scenes, train.val_scenes)
         tune_dirs = [val_dirs] + [val_scenes(Path(other), train.val_scenes) for other in tune_also]
         settings = {"train": asdict(train), "scenes": [d.name for d in train_dirs]}
@@ -242,22 +246,28 @@ class Fit:
 
 
 def fit(run: Run, stages: Sequence[Epochs | Once]) -> Fit:
-    """Run ``stages`` in order with deterministic torch algorithms, resuming from the checkpoint."""
+    """Run ``stages`` in order with deterministic torch algorithms, resuming from the checkpoint.
+    In a data-parallel run, a rank other than 0 trains the epoch stages alone and then raises
+    ``distributed.WorkerFinished``."""
+    main = distributed.is_main()
     with deterministic():
         saved = read_checkpoint(run.checkpoint, run.settings, run.same_run)
         done = dict(saved.get("stages", {}))
         result = Fit(run, earlier_seconds=float(saved.get("seconds", 0.0)))
         torch.manual_seed(run.seed)
         for stage in stages:
-            if isinstance(stage, Once):
-                _once(run, stage, done, result)
-            else:
+            if isinstance(stage, Epochs):
                 result.trained[stage.name] = _epochs(run, stage, done, result)
-        return result
+            elif main:
+                _once(run, stage, done, result)
+    if not main:
+        raise distributed.WorkerFinished
+    return result
 
 
 def _save(run: Run, done: dict, result: Fit) -> None:
-    write_checkpoint(run.checkpoint, run.settings, done, result.seconds)
+    if distributed.is_main():
+        write_checkpoint(run.checkpoint, run.settings, done, result.seconds)
 
 
 def _once(run: Run, stage: Once, done: dict, result: Fit) -> None:
@@ -282,6 +292,9 @@ def _epochs(run: Run, stage: Epochs, done: dict, result: Fit) -> Trained:
     hooks = stage.hooks
     torch.manual_seed(run.seed)
     network = hooks.build().to(run.device)
+    parallel = distributed.current()
+    if parallel is not None:  # batch statistics over the global batch, as one process has them
+        globalise_batch_norms(network)
     steps = int(np.ceil(hooks.examples() / stage.batch_size))
     optimizer, scheduler = one_cycle(network, stage.learning_rate, stage.weight_decay, stage.epochs * steps)
     history: list[dict] = []
@@ -302,44 +315,81 @@ def _epochs(run: Run, stage: Epochs, done: dict, result: Fit) -> Trained:
 
     network.train()
     stepping, compiled = for_training(network, stage.compile and first < stage.epochs, run.device, run.say)
+    if parallel is not None:
+        stepping = parallel.wrap(stepping, run.device)
+    whole_graph = distributed.compiling_whole(compiled and parallel is not None)
     compiled = compiled or earlier_compiled
-    for epoch in range(first, stage.epochs):
-        rng = np.random.default_rng([run.seed, epoch])
-        generator = torch.Generator().manual_seed(run.seed * 1000 + epoch)
-        order = rng.permutation(hooks.examples())  # a DDP wrapper would take this rank's share
-        logs = []
-        bar = tqdm(range(steps), desc=f"epoch {epoch + 1}/{stage.epochs}", unit="step", disable=not run.progress)
-        for step in bar:
-            batch = Batch(epoch, order[step * stage.batch_size : (step + 1) * stage.batch_size], rng, generator)
-            loss, values = hooks.loss(stepping, batch)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-            scheduler.step()
-            logs.append(values)
-            name, value = next(iter(values.items()))
-            bar.set_postfix_str(f"{name} {value:.3f}")
-        validated = {}
-        if _validates(stage, epoch + 1):
-            network.eval()
-            with torch.no_grad():
-                metrics = validated = hooks.validate(network)
-            network.train()
-        record = {"epoch": epoch + 1, **{k: float(np.mean([v[k] for v in logs])) for k in logs[0]}, **validated}
-        history.append(record)
-        run.say(f"epoch {epoch + 1}: {hooks.summary(record)}")
-        done[stage.name] = {
-            "network": network.state_dict(),
-            "optimizer": optimizer.state_dict(),
-            "scheduler": scheduler.state_dict(),
-            "torch_rng": torch.get_rng_state(),
-            "history": history,
-            "metrics": metrics,
-            "epoch": epoch + 1,
-            "compiled": compiled,
-        }
-        _save(run, done, result)
+    main = parallel is None or parallel.main
+    with whole_graph:
+        for epoch in range(first, stage.epochs):
+            logs = _train_epoch(run, stage, stepping, optimizer, scheduler, epoch, parallel)
+            validated = {}
+            if _validates(stage, epoch + 1) and main:
+                network.eval()
+                with torch.no_grad():
+                    metrics = validated = hooks.validate(network)
+                network.train()
+            record = {"epoch": epoch + 1, **{k: float(np.mean([v[k] for v in logs])) for k in logs[0]}, **validated}
+            history.append(record)
+            if main:  # another rank's record has no validation to describe
+                run.say(f"epoch {epoch + 1}: {hooks.summary(record)}")
+            done[stage.name] = {
+                "network": network.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "scheduler": scheduler.state_dict(),
+                "torch_rng": torch.get_rng_state(),
+                "history": history,
+                "metrics": metrics,
+                "epoch": epoch + 1,
+                "compiled": compiled,
+            }
+            _save(run, done, result)
     return Trained(network.eval(), history, metrics, first, compiled)
+
+
+def _train_epoch(
+    run: Run,
+    stage: Epochs,
+    stepping: torch.nn.Module,
+    optimizer: torch.optim.Optimizer,
+    scheduler: torch.optim.lr_scheduler.LRScheduler,
+    epoch: int,
+    parallel: distributed.Parallel | None,
+) -> list[dict[str, float]]:
+    """One epoch's optimiser steps, in the order the seed and the epoch draw (the same on
+    every rank; rank 0's augmentation draws are a single process's, the other ranks draw
+    their own); the logged values of each step."""
+    rng = np.random.default_rng([run.seed, epoch])
+    generator = torch.Generator().manual_seed(run.seed * 1000 + epoch)
+    order = rng.permutation(stage.hooks.examples())
+    if parallel is not None and not parallel.main:  # draws of its own, not rank 0's again
+        rng, generator = parallel.streams(run.seed, epoch)
+    steps = int(np.ceil(len(order) / stage.batch_size))
+    logs = []
+    bar = tqdm(range(steps), desc=f"epoch {epoch + 1}/{stage.epochs}", unit="step", disable=not run.progress)
+    for step in bar:
+        indices = order[step * stage.batch_size : (step + 1) * stage.batch_size]
+        loss, values = _loss(stage.hooks, stepping, Batch(epoch, indices, rng, generator), parallel)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        scheduler.step()
+        logs.append(values)
+        name, value = next(iter(values.items()))
+        bar.set_postfix_str(f"{name} {value:.3f}")
+    return logs
+
+
+def _loss(
+    hooks: EpochHooks, stepping: torch.nn.Module, batch: Batch, parallel: distributed.Parallel | None
+) -> tuple[torch.Tensor, dict[str, float]]:
+    """The loss of a global batch to step on, and its logged values: in a data-parallel run,
+    of this rank's share, weighted so that DDP's mean over ranks is the whole batch's."""
+    if parallel is None:
+        return hooks.loss(stepping, batch)
+    mine, weight = parallel.share(batch.indices)
+    loss, values = hooks.loss(stepping, replace(batch, indices=mine))
+    return loss * weight, parallel.mean(values, weight)
 
 
 def _validates(stage: Epochs, epoch: int) -> bool:
