@@ -23,6 +23,17 @@ def _run(command: list, **kwargs) -> subprocess.CompletedProcess:
     return subprocess.run(list(map(str, command)), capture_output=True, text=True, env=env, timeout=600, **kwargs)
 
 
+def _same_weights(alone: Path, parallel: Path) -> tuple[dict, dict]:
+    """The two fits' results, after checking that both trained three epochs to the same
+    weights (to float rounding)."""
+    a = torch.load(alone / "net.result", weights_only=True)
+    b = torch.load(parallel / "net.result", weights_only=True)
+    for name, weight in a["weights"].items():
+        assert torch.allclose(weight.float(), b["weights"][name].float(), atol=1e-6), name
+    assert [h["epoch"] for h in b["history"]] == [1, 2, 3]
+    return a, b
+
+
 @pytest.mark.parametrize("world", [1, 2, 3])
 @pytest.mark.parametrize("size", [1, 2, 5, 8])
 def test_the_weighted_shares_of_a_batch_average_to_its_mean(world, size):
@@ -37,19 +48,16 @@ def test_the_weighted_shares_of_a_batch_average_to_its_mean(world, size):
 
 @pytest.mark.parametrize("compiled", [False, True], ids=["eager", "compiled"])
 def test_two_processes_train_the_weights_of_one(compiled, tmp_path):
-    """DDP's averaged gradients of the weighted shares are the single process's gradients of
-    the whole batch: three epochs (a last batch of one example included) end at the same
-    weights to float rounding. Rank 1 writes nothing."""
+    """DDP's averaged gradients of the weighted shares, through a batch norm over the global
+    batch, are the single process's gradients of the whole batch: three epochs (a last
+    batch shared 2 to 1 included) end at the same weights to float rounding. Rank 1 writes
+    nothing."""
     flags = ["--compile"] if compiled else []
     alone = _run([sys.executable, FIT, tmp_path / "alone" / "net.pt", *flags])
     assert alone.returncode == 0, alone.stderr
     parallel = _run([*TORCHRUN, FIT, tmp_path / "ddp" / "net.pt", "--ddp", *flags])
     assert parallel.returncode == 0, parallel.stderr
-    a = torch.load(tmp_path / "alone" / "net.result", weights_only=True)
-    b = torch.load(tmp_path / "ddp" / "net.result", weights_only=True)
-    for name, weight in a["weights"].items():
-        assert torch.allclose(weight, b["weights"][name], atol=1e-6), name
-    assert [h["epoch"] for h in b["history"]] == [1, 2, 3]
+    a, b = _same_weights(tmp_path / "alone", tmp_path / "ddp")
     for x, y in zip(a["history"], b["history"], strict=True):  # logged over the whole batch
         assert x == pytest.approx(y, rel=1e-5)
     assert sorted(p.name for p in (tmp_path / "ddp").iterdir()) == ["net.pt.checkpoint", "net.result"]
@@ -64,11 +72,7 @@ def test_a_stopped_ddp_run_resumes_alone_to_the_weights_of_one_process(tmp_path)
     assert stopped.returncode != 0 and not (tmp_path / "ddp" / "net.result").exists()
     resumed = _run([sys.executable, FIT, tmp_path / "ddp" / "net.pt"])
     assert resumed.returncode == 0, resumed.stderr
-    a = torch.load(tmp_path / "alone" / "net.result", weights_only=True)
-    b = torch.load(tmp_path / "ddp" / "net.result", weights_only=True)
-    for name, weight in a["weights"].items():
-        assert torch.allclose(weight, b["weights"][name], atol=1e-6), name
-    assert [h["epoch"] for h in b["history"]] == [1, 2, 3]
+    _same_weights(tmp_path / "alone", tmp_path / "ddp")
 
 
 def test_train_ddp_on_two_processes_reports_once_and_matches_one_process(tiny_dataset, tmp_path):
