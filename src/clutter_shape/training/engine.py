@@ -186,6 +186,10 @@ class Epochs:
     """Run the training steps through ``torch.compile`` (``training.compiled``; eager where
     the compiler does not work here)."""
 
+    def steps(self) -> int:
+        """Optimiser steps an epoch takes (the last batch may be short)."""
+        return int(np.ceil(self.hooks.examples() / self.batch_size))
+
 
 @dataclass
 class Once:
@@ -295,8 +299,7 @@ def _epochs(run: Run, stage: Epochs, done: dict, result: Fit) -> Trained:
     parallel = distributed.current()
     if parallel is not None:  # batch statistics over the global batch, as one process has them
         globalise_batch_norms(network)
-    steps = int(np.ceil(hooks.examples() / stage.batch_size))
-    optimizer, scheduler = one_cycle(network, stage.learning_rate, stage.weight_decay, stage.epochs * steps)
+    optimizer, scheduler = one_cycle(network, stage.learning_rate, stage.weight_decay, stage.epochs * stage.steps())
     history: list[dict] = []
     metrics: dict[str, float] = {}
     first, earlier_compiled = 0, False
@@ -319,7 +322,7 @@ def _epochs(run: Run, stage: Epochs, done: dict, result: Fit) -> Trained:
         stepping = parallel.wrap(stepping, run.device)
     whole_graph = distributed.compiling_whole(compiled and parallel is not None)
     compiled = compiled or earlier_compiled
-    main = parallel is None or parallel.main
+    main = distributed.is_main()
     with whole_graph:
         for epoch in range(first, stage.epochs):
             logs = _train_epoch(run, stage, stepping, optimizer, scheduler, epoch, parallel)
@@ -364,9 +367,8 @@ def _train_epoch(
     order = rng.permutation(stage.hooks.examples())
     if parallel is not None and not parallel.main:  # draws of its own, not rank 0's again
         rng, generator = parallel.streams(run.seed, epoch)
-    steps = int(np.ceil(len(order) / stage.batch_size))
     logs = []
-    bar = tqdm(range(steps), desc=f"epoch {epoch + 1}/{stage.epochs}", unit="step", disable=not run.progress)
+    bar = tqdm(range(stage.steps()), desc=f"epoch {epoch + 1}/{stage.epochs}", unit="step", disable=not run.progress)
     for step in bar:
         indices = order[step * stage.batch_size : (step + 1) * stage.batch_size]
         loss, values = _loss(stage.hooks, stepping, Batch(epoch, indices, rng, generator), parallel)
