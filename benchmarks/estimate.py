@@ -30,6 +30,7 @@ import numpy as np
 from clutter_shape.dataset.cloud import fuse_scene
 from clutter_shape.dataset.reader import load_scene, scene_dirs
 from clutter_shape.dataset.shape_predictions import save_estimates
+from clutter_shape.pose.views import depth_views
 from clutter_shape.shape.config import EstimateConfig
 from clutter_shape.shape.estimate import ShapeEstimator, renumbered, segmentation_from_truth, segments_of
 from clutter_shape.shape.pose import FirstEstimate, KnownPose, PoseSource, Segment
@@ -91,7 +92,9 @@ def main() -> None:
             truth = fuse_scene(scene, with_labels=True)
             segmentation = segmentation_from_truth(truth, {o.inst_id: o.category for o in scene.objects})
             fused = time.perf_counter()
-            source = TimedPoses(estimated if estimated is not None else KnownPose(scene, truth))
+            source = TimedPoses(
+                estimated.observing(depth_views(scene.views)) if estimated is not None else KnownPose(scene, truth)
+            )
             result = estimator.estimate(segments_of(segmentation), source)
             done = time.perf_counter()
             save_estimates(

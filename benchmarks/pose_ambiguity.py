@@ -14,14 +14,13 @@ Read from the truth files alone (``scene_objects.json``, ``gt_shapes.npz``):
   even from its whole surface, let alone from five partial views: a pear is nearly a solid
   of revolution about its long axis, a fruit nearly a ball. The column beside it is the
   median of that distance (mm^2); Table I's known-pose shapes are within about 16 mm^2.
-- ``y > x``: the deformed extent's y exceeds its x, so x is not the longest horizontal
-  extent that spec section 1 puts it along (the box-cage deformation scales x and y
-  independently after the frame is fixed); footprint and arc rules only.
-- ``z order``: box and tall_box instances whose z is not the extent the category's
-  majority has there (the shortest for box, the longest for tall_box): a box's up is its
-  scan's, not a geometric rule, so a category-level estimator can only follow the majority.
+- ``order broken``: instances whose deformed extents break the orderings of their
+  category's frame rule (``objects.canonical.frame_rules_hold``: a box's x >= y >= z, ...);
+  frames version 1 had them (x the longest extent before the deformation, a box's z its
+  scan's up), version 2 draws only deformations that keep them, so this column is 0 there.
 
-It explains the gap between issue 12's 90% bar and what the labels allow (docs/pose.md).
+It explained the gap between issue 12's 90% bar and what the version-1 labels allowed, and
+checks that version-2 labels leave only what each group forgives (docs/pose.md).
 Analysis, not a choice: no default depends on it.
 """
 
@@ -36,10 +35,9 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from clutter_shape.dataset.reader import load_scene, scene_dirs
-from clutter_shape.objects.categories import Category, get_category
-from clutter_shape.pose.symmetry import rotation_error
+from clutter_shape.objects.canonical import frame_rules_hold
+from clutter_shape.objects.symmetry import SymmetryGroup
 
-USUAL_Z = {"box": np.argmin, "tall_box": np.argmax}
 MM2 = 1e6
 
 
@@ -52,16 +50,16 @@ def turned_distance_mm2(points: np.ndarray, surface: cKDTree, rotation: np.ndarr
 
 
 def closest_wrong_rotation(
-    points: np.ndarray, surface: cKDTree, category: Category, wrong_deg: float, count: int, rng: np.random.Generator
+    points: np.ndarray, surface: cKDTree, group: SymmetryGroup, wrong_deg: float, count: int, rng: np.random.Generator
 ) -> float:
     """The smallest chamfer distance (mm^2) between ``points`` and the same points turned
-    by a rotation more than ``wrong_deg`` degrees from the identity under the category's
-    symmetry: coarse candidates, then a local search around the best."""
+    by a rotation more than ``wrong_deg`` degrees from the identity under the instance's
+    symmetry group: coarse candidates, then a local search around the best."""
     candidates = np.concatenate([Rotation.create_group("O").as_matrix(), Rotation.random(count, rng).as_matrix()])
     best, best_rotation = np.inf, None
     for _round in range(3):
         identity = np.eye(3)[None].repeat(len(candidates), 0)
-        wrong = candidates[rotation_error(candidates, identity, category.symmetry) > wrong_deg]
+        wrong = candidates[group.rotation_error(candidates, identity) > wrong_deg]
         for rotation in wrong:
             distance = turned_distance_mm2(points, surface, rotation)
             if distance < best:
@@ -88,24 +86,19 @@ def main() -> None:
         scene = load_scene(scene_dir)
         shapes = scene.gt_shapes
         for inst in scene.objects:
-            category = get_category(inst.category)
             surface = shapes[inst.inst_id].astype(np.float64)
             points = surface[rng.choice(len(surface), size=min(512, len(surface)), replace=False)]
-            record = records[category.name]
-            distance = closest_wrong_rotation(points, cKDTree(surface), category, args.wrong_deg, args.rotations, rng)
+            record = records[inst.category]
+            distance = closest_wrong_rotation(points, cKDTree(surface), inst.group, args.wrong_deg, args.rotations, rng)
             record["distance"].append(distance)
-            extent = np.asarray(inst.extent)
-            if category.symmetry not in ("axial", "axial_flip") and category.x_axis != "handle":
-                record["y > x"].append(float(extent[1] > extent[0]))
-            if category.name in USUAL_Z:
-                record["z order"].append(float(int(USUAL_Z[category.name](extent)) != 2))
+            record["order broken"].append(float(not frame_rules_hold(inst.category, np.asarray(inst.extent))))
 
     print(
         f"{args.split}: % of instances; wrong = more than {args.wrong_deg:g} deg; "
         f"self-similar within {args.within:g} mm^2"
     )
-    print("| category | n | self-similar | median mm^2 | y > x | z order |")
-    print("|---|---|---|---|---|---|")
+    print("| category | n | self-similar | median mm^2 | order broken |")
+    print("|---|---|---|---|---|")
     every: list[float] = []
     for name in sorted(records):
         record = records[name]
@@ -117,9 +110,9 @@ def main() -> None:
 
         print(
             f"| {name} | {len(distance)} | {100 * np.mean(distance <= args.within):.1f} | {np.median(distance):.2f} "
-            f"| {share('y > x')} | {share('z order')} |"
+            f"| {share('order broken')} |"
         )
-    print(f"| all | {len(every)} | {100 * np.mean(np.array(every) <= args.within):.1f} | {np.median(every):.2f} | | |")
+    print(f"| all | {len(every)} | {100 * np.mean(np.array(every) <= args.within):.1f} | {np.median(every):.2f} | |")
 
 
 if __name__ == "__main__":

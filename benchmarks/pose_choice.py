@@ -3,14 +3,16 @@ the share of instances within each pose threshold, per category, and the time pe
 
     python benchmarks/pose_choice.py data/val [--scenes 20] [--model FILE] [--agreement 3]
         [--search-points 64] [--search-steps 15] [--final-steps 30] [--no-network]
+        [--free-space 1.0] [--final icp|adam|both] [--icp-prior 1e-4] [--icp-iterations 10]
     python benchmarks/pose_choice.py data/val --perturb 15 2   # the fit alone, from true poses turned and shifted
 
 Each scene's instances come from its ground-truth masks and are estimated as `estimate
 --pose estimated` estimates them (``EstimatedPose`` with the shape stage's templates, then
 ``ShapeEstimator``), and scored with the spec's pose error (``evaluation.pose_eval``).
 With ``--perturb DEG CM`` the poses are instead the true ones turned by DEG about a random
-axis and moved by CM in a random direction, so only the final joint fit acts: the fit's
-basin. Use validation splits only: the defaults were chosen this way (docs/pose.md).
+axis and moved by CM in a random direction, so only the final fit acts (``--final``): its
+basin. ``--free-space 0`` scores the hypotheses on their points alone (no cameras). Use
+validation splits only: the defaults were chosen this way (docs/pose.md).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from clutter_shape.dataset.reader import load_scene, scene_dirs
 from clutter_shape.evaluation.pose_eval import METRICS, hits, instance_pose_error
 from clutter_shape.pose.config import PoseEstimateConfig
 from clutter_shape.pose.estimate import EstimatedPose
+from clutter_shape.pose.views import depth_views
 from clutter_shape.shape.estimate import ShapeEstimator, segmentation_from_truth, segments_of
 from clutter_shape.shape.pose import FirstEstimate, KnownPose, Segment
 
@@ -63,12 +66,20 @@ def main() -> None:
     parser.add_argument("split", type=Path, help="a validation split")
     parser.add_argument("--scenes", type=int, default=20)
     parser.add_argument("--model", type=Path, help="pose model (default: the shipped one)")
+    parser.add_argument("--shape-model", type=Path, help="shape model and its templates (default: the shipped one)")
     parser.add_argument("--no-network", action="store_true", help="the geometric starts and the fit's score alone")
     parser.add_argument("--agreement", type=float)
     parser.add_argument("--search-points", type=int)
     parser.add_argument("--search-steps", type=int)
     parser.add_argument("--final-steps", type=int)
     parser.add_argument("--perturb", type=float, nargs=2, metavar=("DEG", "CM"))
+    parser.add_argument("--free-space", type=float, help="weight of the all-camera free-space cost")
+    parser.add_argument("--final", choices=("adam", "icp", "both"))
+    parser.add_argument("--icp-prior", type=float)
+    parser.add_argument("--icp-iterations", type=int)
+    parser.add_argument("--start-spacing", type=float, help="degrees within which a start repeats another")
+    parser.add_argument("--no-network-turns", action="store_true")
+    parser.add_argument("--no-revolution-starts", action="store_true")
     args = parser.parse_args()
 
     config = PoseEstimateConfig(network=not args.no_network)
@@ -78,7 +89,16 @@ def main() -> None:
     config = replace(config, search=replace(config.search, **{k: v for k, v in search.items() if v is not None}))
     if args.final_steps is not None:
         config = replace(config, joint_fit=replace(config.joint_fit, steps=args.final_steps))
-    estimator = ShapeEstimator()
+    if args.free_space is not None:
+        config = replace(config, free_space=replace(config.free_space, weight=args.free_space))
+    if args.start_spacing is not None:
+        config = replace(config, start_spacing=args.start_spacing)
+    config = replace(config, network_turns=not args.no_network_turns, revolution_starts=not args.no_revolution_starts)
+    if args.final is not None:
+        config = replace(config, final=args.final)
+    icp = {"scale_prior": args.icp_prior, "iterations": args.icp_iterations}
+    config = replace(config, icp=replace(config.icp, **{k: v for k, v in icp.items() if v is not None}))
+    estimator = ShapeEstimator(args.shape_model)
     estimated = EstimatedPose(args.model, config, "cpu", estimator.fit_bank, estimator.model.config.scale_range)
     rows, seconds = [], 0.0
     for scene_dir in scene_dirs(args.split)[: args.scenes]:
@@ -86,18 +106,16 @@ def main() -> None:
         truth = fuse_scene(scene, with_labels=True)
         segments = segments_of(segmentation_from_truth(truth, {o.inst_id: o.category for o in scene.objects}))
         known = KnownPose(scene, truth)
-        source = estimated
+        source = estimated.observing(depth_views(scene.views))
         if args.perturb is not None:
-            source = Perturbed(known, estimated, args.perturb[0], args.perturb[1] / 100)
+            source = Perturbed(known, source, args.perturb[0], args.perturb[1] / 100)
         start = time.perf_counter()
         result = estimator.estimate(segments, source)
         seconds += time.perf_counter() - start
-        extents = {o.inst_id: o.extent for o in scene.objects}
-        poses = {o.inst_id: o.T_world_obj for o in scene.objects}
         for obj, k in zip(result.objects, result.kept, strict=True):
             true_pose = known.pose(segments[k])
-            inst = next(i for i, pose in poses.items() if pose is true_pose)
-            errors = instance_pose_error(obj.category, obj.T_world_obj, obj.extent, true_pose, extents[inst])
+            true = next(o for o in scene.objects if o.T_world_obj is true_pose)
+            errors = instance_pose_error(obj.T_world_obj, obj.extent, true)
             rows.append({"category": obj.category, **errors})
     met = [hits(r) for r in rows]
     print(f"{args.split}: {len(rows)} instances, {1000 * seconds / max(len(rows), 1):.1f} ms per object (estimation)")
@@ -110,6 +128,11 @@ def main() -> None:
         angle = np.median([rows[i]["rotation_deg"] for i in picked])
         distance = 1000 * np.median([rows[i]["translation_m"] for i in picked])
         print(f"| {name} | {len(picked)} | {shares} | {angle:.1f} | {distance:.1f} |")
+    mean = " | ".join(
+        f"{np.mean([100 * np.mean([met[i][m] for i, r in enumerate(rows) if r['category'] == n]) for n in names]):.1f}"
+        for m in METRICS
+    )
+    print(f"| mean over categories | {len(names)} | {mean} | | |")
 
 
 if __name__ == "__main__":

@@ -12,10 +12,10 @@ import torch
 
 from clutter_shape.cli.main import main
 from clutter_shape.objects.categories import category_id
+from clutter_shape.objects.symmetry import TURN_X, TURN_Z
 from clutter_shape.pose.config import DIRECT_TRAIN, PoseNetConfig
 from clutter_shape.pose.direct import direct_loss, load_direct_model, rotation_from_axes
 from clutter_shape.pose.direct_train import train_direct
-from clutter_shape.pose.symmetry import TURN_X, TURN_Z
 
 TINY = PoseNetConfig(input_points=64, channels=(16, 16), global_width=32, head_width=32, category_width=8)
 

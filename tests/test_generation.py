@@ -52,7 +52,7 @@ def test_other_seed_gives_other_scenes(serial_run, tmp_path):
 
 def test_dataset_json_records_the_contract(serial_run):
     manifest = json.loads((serial_run / layout.DATASET_JSON).read_text())
-    assert manifest["format"] == "clutter-shape/1"
+    assert manifest["format"] == "clutter-shape/2"
     assert manifest["categories"] == list(CATEGORY_NAMES)
     assert manifest["rig"]["width"] == 640 and manifest["rig"]["depth_scale"] == 0.1
     assert manifest["library"]["name"] == "ycb" and len(manifest["library"]["models"]) >= 30

@@ -12,8 +12,8 @@ import yaml
 from PIL import Image
 
 from clutter_shape.errors import ClutterShapeError
-from clutter_shape.objects.canonical import canonical_transform
-from clutter_shape.objects.categories import CATEGORY_NAMES, category_id, get_category
+from clutter_shape.objects.canonical import axis_spread, canonical_transform, frame_rules_hold
+from clutter_shape.objects.categories import CATEGORY_NAMES, category_id
 from clutter_shape.objects.library import BUILTIN_LIBRARY, _load_raw_mesh, load_library
 
 PAPER_AND_EXTRA = {"box", "tall_box", "can", "marker", "banana", "pear", "mug", "bowl", "bottle", "cup", "fruit"}
@@ -36,13 +36,14 @@ def test_unknown_category_names_the_known_ones():
         category_id("teapot")
 
 
-def test_canonical_frames_are_centred_and_x_is_longest(library):
+def test_canonical_frames_are_centred_and_keep_their_rules(library):
     for model in library.models:
         vertices = library.mesh(model).vertices
         centre = 0.5 * (vertices.min(axis=0) + vertices.max(axis=0))
         extent = vertices.max(axis=0) - vertices.min(axis=0)
         assert np.abs(centre).max() < 1e-9, model.name
-        assert extent[0] >= extent[1] - 1e-6, model.name
+        spread = axis_spread(library.mesh(model).trimesh)
+        assert frame_rules_hold(model.category, extent, spread), (model.name, extent)
 
 
 def test_stored_frames_match_the_tool(library):
@@ -50,8 +51,7 @@ def test_stored_frames_match_the_tool(library):
     data = json.loads(BUILTIN_LIBRARY.read_text())
     for entry, model in zip(data["models"], library.models, strict=True):
         raw, _, _ = _load_raw_mesh(model)
-        rule = get_category(model.category)
-        computed = canonical_transform(raw, rule.up, rule.x_axis)
+        computed = canonical_transform(raw, model.category)
         assert np.allclose(computed, np.asarray(entry["T_canon_from_mesh"]), atol=1e-9), model.name
         assert np.allclose(library.mesh(model).extent, entry["extent"], atol=1e-6), model.name
 
@@ -77,10 +77,10 @@ def _bent_tube(thick_end: float) -> trimesh.Trimesh:
 
 @pytest.mark.parametrize("thick_end", [1.0, -1.0])
 @pytest.mark.parametrize("yaw", [0.0, 0.6, np.pi, 4.0])
-def test_arc_rule_turns_the_convex_side_to_plus_y(thick_end: float, yaw: float) -> None:
+def test_banana_rule_turns_the_convex_side_to_plus_y(thick_end: float, yaw: float) -> None:
     mesh = _bent_tube(thick_end)
     mesh.apply_transform(trimesh.transformations.rotation_matrix(yaw, [0, 0, 1]))
-    canonical = mesh.copy().apply_transform(canonical_transform(mesh, "mesh_z", "arc"))
+    canonical = mesh.copy().apply_transform(canonical_transform(mesh, "banana"))
     x, y = canonical.vertices[:, 0], canonical.vertices[:, 1]
     middle, ends = np.abs(x) < 0.02, np.abs(x) > 0.07
     assert y[middle].mean() - y[ends].mean() > 0.015  # the back (convex side) on +y
@@ -165,7 +165,8 @@ def test_user_library_loads_stl_ply_and_textured_obj(tmp_path):
     assert library.mesh(library.models[1]).texture is None
     box = library.mesh(library.models[2])
     assert box.texture is not None and box.uv is not None
-    assert np.allclose(box.extent, [0.08, 0.03, 0.05], atol=1e-6)  # mesh y turned up
+    # The frame is the surface's (a box's z its shortest side), whichever mesh axis is "up".
+    assert np.allclose(box.extent, [0.08, 0.05, 0.03], atol=1e-6)
     assert [m.name for m, _ in library.instance_pool("test")] == ["ball", "box"]
 
 

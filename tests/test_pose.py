@@ -13,15 +13,17 @@ from scipy.spatial.transform import Rotation
 
 from clutter_shape.cli.main import main
 from clutter_shape.dataset.reader import load_scene
+from clutter_shape.dataset.records import InstanceGT
 from clutter_shape.evaluation.pose_eval import instance_pose_error
 from clutter_shape.geometry.transforms import make_transform, rotation_z
-from clutter_shape.objects.categories import CATEGORIES, CATEGORY_NAMES, category_id
+from clutter_shape.objects.categories import CATEGORIES, CATEGORY_NAMES
+from clutter_shape.objects.deformation import Deformation
+from clutter_shape.objects.symmetry import TURN_X, TURN_Y, TURN_Z, group_of_kind, instance_group
 from clutter_shape.pose.config import PoseNetConfig, PoseTrainConfig
 from clutter_shape.pose.losses import coordinate_loss
 from clutter_shape.pose.model_io import load_pose_model, save_pose_model
 from clutter_shape.pose.network import CanonicalCoordNet
 from clutter_shape.pose.rigid_fit import RansacConfig, ransac_rigid, umeyama
-from clutter_shape.pose.symmetry import TURN_X, TURN_Y, TURN_Z, rotation_error, symmetry_rotations
 from clutter_shape.pose.train import train_pose
 
 TINY = PoseNetConfig(input_points=64, neighbours=6, channels=(16, 16, 32), global_width=32, head_width=32)
@@ -31,15 +33,19 @@ def turned(axis: str, degrees: float) -> np.ndarray:
     return Rotation.from_euler(axis, degrees, degrees=True).as_matrix()
 
 
+def rotation_error(predicted: np.ndarray, truth: np.ndarray, kind: str) -> np.ndarray:
+    return group_of_kind(kind).rotation_error(predicted, truth)
+
+
 def test_symmetry_groups_follow_the_spec():
     groups = {c.name: c.symmetry for c in CATEGORIES}
-    assert {n for n, g in groups.items() if g == "none"} == {"mug", "banana", "pear", "bottle"}
+    assert {n for n, g in groups.items() if g == "none"} == {"mug"}
     assert {n for n, g in groups.items() if g == "box"} == {"box", "tall_box"}
-    assert {n for n, g in groups.items() if g == "axial_flip"} == {"can", "marker", "fruit"}
-    assert {n for n, g in groups.items() if g == "axial"} == {"bowl", "cup"}
-    assert all(c.symmetric == c.symmetry.startswith("axial") for c in CATEGORIES)
-    for kind in ("none", "box", "axial", "axial_flip"):
-        group = symmetry_rotations(kind, steps=8)
+    assert {n for n, g in groups.items() if g == "axial_flip"} == {"can", "marker"}
+    assert {n for n, g in groups.items() if g == "axial"} == {"bowl", "cup", "bottle", "pear"}
+    assert groups["banana"] == "flip_y" and groups["fruit"] == "sphere"
+    for kind in ("none", "box", "axial", "axial_flip", "flip_y", "sphere"):
+        group = group_of_kind(kind).elements
         assert np.allclose(group @ np.swapaxes(group, 1, 2), np.eye(3)) and np.allclose(np.linalg.det(group), 1)
 
 
@@ -56,6 +62,9 @@ def test_symmetry_groups_follow_the_spec():
         ("box", TURN_Z, 0.0),
         ("box", turned("z", 90), 90.0),  # a box turned by a quarter is wrong
         ("box", turned("z", 170), 10.0),
+        ("flip_y", TURN_Y, 0.0),  # a banana end for end, its bend the same way
+        ("flip_y", TURN_Z, 180.0),  # its bend turned the other way is wrong
+        ("sphere", turned("xyz", [77, -40, 120]), 0.0),  # a fruit is scored on translation and box alone
     ],
 )
 def test_rotation_error_under_symmetry(symmetry, turn, expected):
@@ -65,13 +74,18 @@ def test_rotation_error_under_symmetry(symmetry, turn, expected):
     assert both.shape == (2,) and both[1] == pytest.approx(0.0, abs=1e-5)
 
 
+def _truth(category: str, pose: np.ndarray, extent: list[float], handle_visible: bool | None = None) -> InstanceGT:
+    grey = (0.5, 0.5, 0.5)
+    return InstanceGT(0, 1, category, "m", pose, np.asarray(extent), Deformation(), grey, False, handle_visible)
+
+
 def test_box_iou_of_a_turned_can_counts_as_a_match_and_of_a_turned_mug_does_not():
     truth = make_transform(turned("x", 12), [0.1, 0.2, 0.05])
     spun = truth.copy()
     spun[:3, :3] = truth[:3, :3] @ rotation_z(np.radians(40))
-    can = instance_pose_error("can", spun, np.array([0.07, 0.07, 0.1]), truth, np.array([0.07, 0.07, 0.1]))
+    can = instance_pose_error(spun, np.array([0.07, 0.07, 0.1]), _truth("can", truth, [0.07, 0.07, 0.1]))
     assert can["rotation_deg"] == pytest.approx(0.0, abs=1e-5) and can["iou"] == pytest.approx(1.0, abs=1e-6)
-    mug = instance_pose_error("mug", spun, np.array([0.12, 0.08, 0.1]), truth, np.array([0.12, 0.08, 0.1]))
+    mug = instance_pose_error(spun, np.array([0.12, 0.08, 0.1]), _truth("mug", truth, [0.12, 0.08, 0.1], True))
     assert mug["rotation_deg"] == pytest.approx(40.0, abs=1e-5) and mug["iou"] < 0.8
     assert mug["translation_m"] == pytest.approx(0.0)
 
@@ -109,13 +123,17 @@ def test_coordinate_loss_forgives_exactly_the_symmetric_turns():
 
     def loss(name: str, turn: np.ndarray) -> float:
         predicted = target @ torch.from_numpy(turn).T
-        return float(coordinate_loss(predicted, target, torch.tensor([category_id(name)]))[0])
+        return float(coordinate_loss(predicted, target, [instance_group(name)])[0])
 
     assert loss("can", turned("z", 37) @ TURN_X) == pytest.approx(0.0, abs=1e-6)
     assert loss("cup", turned("z", 200)) == pytest.approx(0.0, abs=1e-6)
     assert loss("cup", TURN_X) > 1.0  # upside down
     assert loss("box", TURN_Y) == pytest.approx(0.0, abs=1e-9) and loss("box", turned("z", 90)) > 1.0
     assert loss("mug", turned("z", 20)) > 0.5 and loss("mug", np.eye(3)) == 0.0
+    assert loss("banana", TURN_Y) == pytest.approx(0.0, abs=1e-9) and loss("banana", TURN_X) > 1.0
+    assert loss("fruit", turned("xyz", [63, 20, -75])) == pytest.approx(0.0, abs=1e-6)
+    cube = [instance_group("box", np.array([0.06, 0.06, 0.06]))]
+    assert float(coordinate_loss(target @ torch.from_numpy(turned("z", 90)).T, target, cube)[0]) < 1e-6
 
 
 def test_starting_rotations_come_close_to_an_elongated_objects_pose():
@@ -127,10 +145,11 @@ def test_starting_rotations_come_close_to_an_elongated_objects_pose():
     local = rng.uniform(-1, 1, (500, 3)) * [0.08, 0.04, 0.015]
     for seed in range(5):
         truth = Rotation.random(random_state=seed).as_matrix()
-        starts = rotation_hypotheses(local @ truth.T + [0.1, 0, 0.05], "box")
+        starts = rotation_hypotheses(local @ truth.T + [0.1, 0, 0.05], group_of_kind("box"))
         errors = rotation_error(starts, np.broadcast_to(truth, starts.shape), "box")
         assert errors.min() < 3.0 and len(starts) <= 10
-    assert len(rotation_hypotheses(local, "none")) > len(rotation_hypotheses(local, "axial_flip"))
+    none, flip = group_of_kind("none"), group_of_kind("axial_flip")
+    assert len(rotation_hypotheses(local, none)) > len(rotation_hypotheses(local, flip))
 
 
 def test_joint_fit_brings_a_perturbed_pose_back():
@@ -301,3 +320,76 @@ def test_fits_of_several_templates_in_one_batch_equal_their_fits_alone():
         )
         for batched, single in zip(refined, alone, strict=True):
             assert torch.allclose(batched[rows], single, atol=1e-6)
+
+
+def test_point_to_plane_icp_returns_a_perturbed_pose_and_scale_to_the_truth():
+    """Every observed point of one side of a stretched mug (the shipped template), the start
+    12 degrees, 1.5 cm and 10% of alpha away: pose and alpha come back, the far side unseen."""
+    from clutter_shape.pose.icp import IcpConfig, refine_pose_and_scale, template_samples
+    from clutter_shape.shape.model_io import load_shape_model
+
+    bank = load_shape_model(None, "cpu").bank(256, 0)
+    vertices, faces = bank.vertices["mug"].double().numpy(), bank.faces["mug"].numpy()
+    base, normals = template_samples(vertices, faces, 4000, 0)
+    alpha = np.array([1.1, 0.9, 1.05])
+    truth = make_transform(turned("xyz", [20, -35, 60]), [0.1, -0.05, 0.06])
+    surface, _ = template_samples(vertices * alpha, faces, 3000, 1)
+    seen = surface[surface @ np.array([0.6, 0.0, 0.8]) > -0.01]  # one side and the top
+    observed = seen @ truth[:3, :3].T + truth[:3, 3]
+    start = make_transform(truth[:3, :3] @ turned("y", 12), truth[:3, 3] + [0.01, -0.01, 0.005])
+    pose, fitted = refine_pose_and_scale(
+        observed, base, normals, start, alpha * [0.9, 1.1, 1.0], IcpConfig(scale_prior=0.0), (0.6, 1.6), tied=False
+    )
+    assert float(rotation_error(pose[:3, :3], truth[:3, :3], "none")) < 0.5
+    assert np.linalg.norm(pose[:3, 3] - truth[:3, 3]) < 0.001
+    assert np.abs(fitted - alpha).max() < 0.01
+    held, kept = refine_pose_and_scale(
+        observed, base, normals, start, alpha, IcpConfig(), (0.6, 1.6), tied=False, scale_free=False
+    )
+    assert np.array_equal(kept, alpha) and float(rotation_error(held[:3, :3], truth[:3, :3], "none")) < 1.5
+
+
+def test_free_space_ranks_the_true_pose_above_its_flip_for_a_mug_and_a_bottle(mug_and_bottle_scene):
+    """The true complete shape drawn into the five views against the same shape turned end for
+    end (a bottle) or about its axis (a mug, its handle to the other side): the flip puts surface
+    where the cameras saw through, the truth does not, for every mug and bottle of the scene."""
+    from clutter_shape.pose.views import FreeSpaceConfig, depth_views, free_space_cost
+
+    scene = load_scene(mug_and_bottle_scene)
+    views, config = depth_views(scene.views), FreeSpaceConfig()
+    flips = {"mug": rotation_z(np.pi), "bottle": TURN_X}
+    checked = set()
+    for obj in scene.objects:
+        points = scene.gt_shapes[obj.inst_id][: config.samples].astype(np.float64)
+        flipped = obj.T_world_obj.copy()
+        flipped[:3, :3] = obj.T_world_obj[:3, :3] @ flips[obj.category]
+        shapes = np.stack([points @ T[:3, :3].T + T[:3, 3] for T in (obj.T_world_obj, flipped)])
+        truth_cost, flip_cost = free_space_cost(views, shapes, config)
+        assert truth_cost < 0.5 * flip_cost, (obj.category, truth_cost, flip_cost)
+        checked.add(obj.category)
+    assert checked == {"mug", "bottle"}
+
+
+def test_the_axis_of_revolution_is_found_from_a_partial_view():
+    """A cup's outside seen from one side only (a third of its round), its normals estimated
+    from the points: the line they meet is the cup's axis, within a degree and a millimetre,
+    and the revolution starts hold a rotation within 25 degrees of any turn about it."""
+    import trimesh
+
+    from clutter_shape.geometry.revolution import axis_of_revolution, estimated_normals
+    from clutter_shape.pose.hypotheses import about_revolution_axis
+
+    cone = trimesh.creation.cone(radius=0.05, height=0.3, sections=64)
+    points, _ = trimesh.sample.sample_surface(cone, 8000, seed=0)
+    points = points[(points[:, 0] > 0.01) & (points[:, 2] > 0.01) & (points[:, 2] < 0.1)]  # a cup's side
+    truth = make_transform(turned("xyz", [70, 10, -30]), [0.1, 0.2, 0.05])
+    world = points @ truth[:3, :3].T + truth[:3, 3]
+    axis, point = axis_of_revolution(world, estimated_normals(world))
+    true_axis = truth[:3, 2]
+    assert np.degrees(np.arccos(min(1.0, abs(axis @ true_axis)))) < 1.0
+    offset = point - truth[:3, 3]
+    assert np.linalg.norm(offset - (offset @ true_axis) * true_axis) < 0.001
+    starts = about_revolution_axis(world)
+    for spin in (0.0, 1.0, 2.5):
+        target = truth[:3, :3] @ rotation_z(spin)
+        assert float(rotation_error(starts, np.broadcast_to(target, starts.shape), "none").min()) < 25.0

@@ -10,8 +10,10 @@ import numpy as np
 import pytest
 
 from clutter_shape.cli.main import main
+from clutter_shape.dataset.records import InstanceGT
 from clutter_shape.evaluation.box_pr import BOX_THRESHOLDS, match_counts, pairwise_box_iou, summary
 from clutter_shape.geometry.transforms import make_transform, rotation_z
+from clutter_shape.objects.deformation import Deformation
 
 
 def box(x: float, y: float, turn: float = 0.0) -> np.ndarray:
@@ -20,7 +22,12 @@ def box(x: float, y: float, turn: float = 0.0) -> np.ndarray:
 
 def test_pairwise_iou_is_one_for_the_same_box_zero_across_categories_and_symmetric_for_a_can():
     extent = np.array([0.1, 0.06, 0.04])
-    truth = [("box", box(0, 0), extent), ("can", box(0.5, 0), np.array([0.07, 0.07, 0.1]))]
+    truth = [
+        InstanceGT(k, 1, name, "m", pose, size, Deformation(), (0.5, 0.5, 0.5), False)
+        for k, (name, pose, size) in enumerate(
+            [("box", box(0, 0), extent), ("can", box(0.5, 0), np.array([0.07, 0.07, 0.1]))]
+        )
+    ]
     iou = pairwise_box_iou(
         ["box", "box", "can"],
         [box(0, 0), box(0.5, 0), box(0.5, 0, turn=0.7)],

@@ -11,7 +11,7 @@ import trimesh
 from scipy.spatial import ConvexHull
 
 from clutter_shape.errors import ClutterShapeError
-from clutter_shape.objects.canonical import canonical_transform
+from clutter_shape.objects.canonical import axis_spread, canonical_transform, frame_rules_hold
 from clutter_shape.objects.categories import CATEGORY_NAMES, get_category
 from clutter_shape.objects.procedural import (
     PROCEDURAL_CATEGORIES,
@@ -86,8 +86,8 @@ def test_solid_closed_and_in_canonical_frame(meshes, category: str) -> None:
         assert np.abs(0.5 * (lo + hi)).max() < 1e-6
         extent = hi - lo
         assert np.all(extent >= 0.01) and np.all(extent <= 0.28), (category, extent)
-        if not get_category(category).symmetric:
-            assert extent[0] >= extent[1], (category, extent)
+        spread = axis_spread(welded)
+        assert frame_rules_hold(category, extent, spread), (category, extent, spread)
 
 
 @pytest.mark.parametrize("category", CONCAVE)
@@ -104,11 +104,10 @@ def test_containers_hollow_and_open(meshes, category: str) -> None:
 
 
 def test_bananas_are_in_the_frame_the_library_rule_gives(meshes) -> None:
-    """A generated banana is where ``canonical_transform`` (the ``arc`` rule) would put it:
-    no turn, at most the few degrees by which the tightest footprint rectangle tilts."""
-    rule = get_category("banana")
+    """A generated banana is where ``canonical_transform`` (the ``banana`` rule) puts it:
+    no turn, at most the few degrees by which welding the seam moves the tips."""
     for _, seed, mesh in meshes["banana"]:
-        rotation = canonical_transform(_welded(mesh), rule.up, rule.x_axis)[:3, :3]
+        rotation = canonical_transform(_welded(mesh), "banana")[:3, :3]
         assert rotation[0, 0] > np.cos(np.radians(6)) and rotation[2, 2] > 0.999, seed
 
 
@@ -232,10 +231,10 @@ def test_bad_requests_raise_clutter_shape_error() -> None:
 
 
 @pytest.mark.parametrize("held_out", [False, True])
-def test_spray_bottles_have_a_head_and_the_footprint_frame(held_out: bool) -> None:
-    """Bottle style 2: a closed solid in the frame ``canonical_transform`` gives it (the head
-    can make the footprint longer across the body than along it, so the generator turns it),
-    taller than its body by the neck and head, and both nozzle directions occur."""
+def test_spray_bottles_have_a_head_and_the_bottle_frame(held_out: bool) -> None:
+    """Bottle style 2: a closed solid in the frame ``canonical_transform`` gives it (z along
+    the body towards the head, x the wider side, whichever way the head points), taller than
+    its body by the neck and head, and both nozzle directions occur."""
     rng = np.random.default_rng(int(held_out))
     axes = set()
     for trial in range(40):
@@ -245,8 +244,8 @@ def test_spray_bottles_have_a_head_and_the_footprint_frame(held_out: bool) -> No
         mesh = generate("bottle", params, trial)
         welded = _welded(mesh)
         assert welded.is_watertight and welded.is_winding_consistent and welded.volume > 0, params
-        rotation = canonical_transform(welded)[:3, :3]
-        assert np.allclose(rotation, np.eye(3), atol=1e-6), (params, rotation)
+        rotation = canonical_transform(welded, "bottle")[:3, :3]  # welding moves the tightest box a little
+        assert np.degrees(np.arccos(np.clip((np.trace(rotation) - 1) / 2, -1, 1))) < 3.0, (params, rotation)
         height = np.ptp(mesh.vertices[:, 2])
         body = params["body_height"] + params["shoulder_height"]
         assert height >= body + params["neck_height"] + 0.5 * params["head_height"], (height, params)

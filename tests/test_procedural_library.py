@@ -11,12 +11,11 @@ from conftest import IDEAL, depth_to_mesh_mm
 from clutter_shape.dataset.reader import load_scene
 from clutter_shape.errors import ClutterShapeError
 from clutter_shape.objects.categories import CATEGORY_NAMES
-from clutter_shape.objects.deformation import DeformationConfig
 from clutter_shape.objects.library import load_library
 from clutter_shape.objects.procedural import load_ranges
 from clutter_shape.objects.procedural_library import ProceduralLibraryConfig, generated_mesh, procedural_specs
 from clutter_shape.sim.generate import generate_split
-from clutter_shape.sim.sampling import sample_instances
+from clutter_shape.sim.sampling import choose_instance, pool_by_category
 
 
 def _in_train_range(category: str, params: dict) -> bool:
@@ -55,11 +54,11 @@ def test_mixed_library_gives_each_source_half_of_a_category():
     assert {m.source for m in library.models} == {"ycb", "procedural"}
     # Each source gets half of every category's draws, in the training and held-out pools.
     for instances in ("train", "test"):
-        pool = library.instance_pool(instances)
-        specs = sample_instances(np.random.default_rng(0), pool, 6000, DeformationConfig(), (0.1, 0.9))
+        groups, rng = pool_by_category(library.instance_pool(instances)), np.random.default_rng(0)
+        models = [choose_instance(rng, groups)[0] for _ in range(6000)]
         for category in CATEGORY_NAMES:
-            drawn = [s for s in specs if s.model.category == category]
-            real = np.mean([s.model.source == "ycb" for s in drawn])
+            drawn = [m for m in models if m.category == category]
+            real = np.mean([m.source == "ycb" for m in drawn])
             assert real == pytest.approx(0.5, abs=0.08), (instances, category)
     record = library.to_json()
     assert set(record["procedural"]["ranges"]) == set(CATEGORY_NAMES)

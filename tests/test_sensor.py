@@ -141,10 +141,11 @@ POSE_FILES = ("scene_gt.json", "scene_objects.json")
 
 
 def test_ideal_ycb_scenes_are_those_of_before(tmp_path):
-    """``--sensor ideal`` with the YCB library alone gives what the simulator wrote before
-    the sensor model and the procedural library existed: every image, depth, mask and
-    point set by digest (made at 327a315), the pose files' values to 1e-9 (their text
-    differs in the last bits between an AVX2 and an AVX-512 machine, the pixels do not)."""
+    """``--sensor ideal`` with the YCB library alone gives the scenes recorded when frames
+    version 2 came in (issue 38; the record before it was made at 327a315, before the sensor
+    model and the procedural library): every image, depth, mask and point set by digest, the
+    pose files' values to 1e-9 (their text differs in the last bits between an AVX2 and an
+    AVX-512 machine, the pixels do not)."""
     digests = json.loads((DATA / "ideal_ycb_digest.json").read_text())["scenes"]
     values = json.loads((DATA / "ideal_ycb_json.json").read_text())["scenes"]
     root = tmp_path / "data"

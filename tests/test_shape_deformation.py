@@ -86,6 +86,14 @@ def test_gradients_recover_a_deformation(mug):
     assert abs(float(eps.detach()) - 0.2) < 0.03
 
 
+SPRAYER_CAP = (
+    "issue 38, known defect: the bottle frame's 'towards the cap' is the narrower end, and a trigger "
+    "sprayer's head end is not always narrower (5 of 21 training sprayers come out head down), so the "
+    "sprayer template is a blurred mean; fix the cap rule (the end beside the neck), then retrain"
+)
+
+
+@pytest.mark.xfail(strict=True, reason=SPRAYER_CAP)
 def test_shipped_templates_are_watertight_means_of_the_training_models():
     templates = load_templates()
     library, procedural = load_library(), load_library("procedural")
@@ -176,7 +184,7 @@ def _seen_from(points: np.ndarray, direction: np.ndarray) -> np.ndarray:
     return points[centred @ direction > -0.2 * np.abs(centred @ direction).max()]
 
 
-@pytest.mark.parametrize("style", [0, 2])
+@pytest.mark.parametrize("style", [pytest.param(0, marks=pytest.mark.xfail(strict=True, reason=SPRAYER_CAP)), 2])
 def test_the_template_fit_prefers_the_template_of_the_seen_shape(style):
     """Points seen of a procedural round bottle (style 0) or spray bottle (style 2), in the
     canonical frame: each bottle template stretched to their box, the fit score

@@ -156,6 +156,7 @@ class Pipeline:
 
     def predict(self, scene: SceneData | str | Path) -> Prediction:
         """The objects of one scene (a scene folder or a loaded ``SceneData``)."""
+        from clutter_shape.pose.views import depth_views
         from clutter_shape.segmentation.rgb.detect import mask_set
         from clutter_shape.shape.estimate import renumbered, segments_of, skip_record
         from clutter_shape.shape.pose import KnownPose
@@ -187,7 +188,7 @@ class Pipeline:
         if self.direct is not None:
             objects, order, left = self.direct.estimate(kept)
         else:
-            source = KnownPose(scene, cloud) if known else self.estimated
+            source = KnownPose(scene, cloud) if known else self.estimated.observing(depth_views(scene.views))
             result = self.shape.estimate(kept, source)  # type: ignore[arg-type]
             objects, order, left = result.objects, result.kept, result.skipped
         seconds["shape"] = time.perf_counter() - start

@@ -20,6 +20,7 @@ from clutter_shape.errors import ClutterShapeError
 from clutter_shape.geometry.pointcloud import FusedCloud
 from clutter_shape.objects.categories import CATEGORY_NAMES
 from clutter_shape.pose.config import PoseEstimateConfig
+from clutter_shape.pose.icp import IcpConfig
 from clutter_shape.pose.joint_fit import JointFitConfig
 from clutter_shape.shape.config import DEFORM_MODES, EstimateConfig
 
@@ -59,8 +60,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--joint-fit-steps",
         type=int,
-        help=f"with --pose estimated: steps of the joint fit of pose and scale to the observed points (default "
-        f"{JointFitConfig().steps}; 0: the pose network's poses as they are)",
+        help=f"with --pose estimated: rounds of the final fit of pose and scale to the observed points (ICP "
+        f"iterations, default {IcpConfig().iterations}, or Adam steps with --final-fit adam, default "
+        f"{JointFitConfig().steps}; 0: the search's winner as it is)",
+    )
+    parser.add_argument(
+        "--final-fit",
+        choices=("icp", "adam", "both"),
+        help=f"with --pose estimated: the final fit of the winning pose (default {PoseEstimateConfig().final}: "
+        "point-to-plane ICP on every observed point; adam: Adam steps on sampled points; both: Adam, then ICP)",
     )
     parser.add_argument(
         "--refine-steps",
@@ -170,7 +178,11 @@ def run(args: argparse.Namespace) -> int:
     from clutter_shape.shape.model_io import SHIPPED_SHAPE_MODEL
     from clutter_shape.shape.pose import KnownPose
 
-    for option, given in (("--pose-model", args.pose_model), ("--joint-fit-steps", args.joint_fit_steps)):
+    for option, given in (
+        ("--pose-model", args.pose_model),
+        ("--joint-fit-steps", args.joint_fit_steps),
+        ("--final-fit", args.final_fit),
+    ):
         if given is not None and args.pose != "estimated":
             raise ClutterShapeError(f"{option} applies to --pose estimated only")
     if args.joint_fit_steps is not None and args.joint_fit_steps < 0:
@@ -203,10 +215,17 @@ def run(args: argparse.Namespace) -> int:
     if args.pose == "estimated":
         from clutter_shape.pose.estimate import EstimatedPose
         from clutter_shape.pose.model_io import SHIPPED_POSE_MODEL
+        from clutter_shape.pose.views import depth_views
 
         pose_config = PoseEstimateConfig()
+        if args.final_fit is not None:
+            pose_config = replace(pose_config, final=args.final_fit)
         if args.joint_fit_steps is not None:
-            pose_config = replace(pose_config, joint_fit=replace(pose_config.joint_fit, steps=args.joint_fit_steps))
+            pose_config = replace(
+                pose_config,
+                joint_fit=replace(pose_config.joint_fit, steps=args.joint_fit_steps),
+                icp=replace(pose_config.icp, iterations=args.joint_fit_steps),
+            )
         estimated = EstimatedPose(
             args.pose_model, pose_config, args.device, estimator.fit_bank, estimator.model.config.scale_range
         )
@@ -241,7 +260,7 @@ def run(args: argparse.Namespace) -> int:
             segmentation = load_segmentation(seg_dir, len(CATEGORY_NAMES))
             observed = truth if truth is not None else fuse_scene(scene)
             check_same_scene(segmentation, observed, seg_dir)
-        poses = estimated if estimated is not None else KnownPose(scene, truth)
+        poses = estimated.observing(depth_views(scene.views)) if estimated is not None else KnownPose(scene, truth)
         result = estimator.estimate(segments_of(segmentation), poses)
         save_estimates(
             pred_dir, scene.name, method, result.objects, result.skipped, renumbered(segmentation, result.kept)

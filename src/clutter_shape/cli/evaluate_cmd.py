@@ -14,7 +14,14 @@ from clutter_shape.evaluation.pose_eval import evaluate_pose_split, has_estimate
 from clutter_shape.evaluation.provenance import split_provenance
 from clutter_shape.evaluation.segmentation_eval import evaluate_segmentation_split
 from clutter_shape.evaluation.shape_eval import evaluate_shape_split, has_estimates
-from clutter_shape.evaluation.tables import box_table, chamfer_table, clutter_level, pose_table, segmentation_table
+from clutter_shape.evaluation.tables import (
+    box_table,
+    chamfer_table,
+    clutter_level,
+    pose_category_table,
+    pose_table,
+    segmentation_table,
+)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -117,6 +124,9 @@ def run(args: argparse.Namespace) -> int:
             "in brackets: % of every ground-truth object, a missed one a miss)\n"
         )
         print(pose_table(poses))
+        for metric in ("10deg5cm", "5deg2cm", "IoU75"):
+            print(f"\nPose accuracy per category: % of each category's ground truth within {metric}\n")
+            print(pose_category_table(poses, metric))
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         with atomic_write(args.json) as handle:

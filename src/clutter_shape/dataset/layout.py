@@ -5,7 +5,11 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-FORMAT = "clutter-shape/1"
+FORMAT = "clutter-shape/2"
+"""What ``simulate`` writes: canonical frames version 2 (spec section 1)."""
+FORMAT_V1 = "clutter-shape/1"
+"""Frames version 1 (z the mesh's own up, x its longest horizontal extent before the
+deformation): such datasets still read, but pose metrics refuse them."""
 DATASET_JSON = "dataset.json"
 SCENE_CAMERA = "scene_camera.json"
 CAPTURE = "capture.json"

@@ -34,7 +34,12 @@ def register_split(root: Path, manifest: dict, split: str, settings: dict) -> di
     if path.exists():
         existing = load_json(path)
         if not isinstance(existing, dict) or existing.get("format") != layout.FORMAT:
-            raise ClutterShapeError(f"{path} is not a {layout.FORMAT} dataset")
+            found = existing.get("format") if isinstance(existing, dict) else None
+            raise ClutterShapeError(
+                f"{path} is a {found} dataset, not {layout.FORMAT}: simulate into a new output folder"
+                if found == layout.FORMAT_V1
+                else f"{path} is not a {layout.FORMAT} dataset"
+            )
         if isinstance(existing.get("simulation"), dict):
             # Datasets written before the sensor model had exact depth: say so, and compare.
             existing["simulation"].setdefault("sensor", {"kind": "ideal"})

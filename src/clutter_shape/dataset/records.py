@@ -9,6 +9,7 @@ import numpy as np
 
 from clutter_shape.geometry.camera import Camera
 from clutter_shape.objects.deformation import Deformation
+from clutter_shape.objects.symmetry import SymmetryGroup, instance_group
 
 
 @dataclass(frozen=True, eq=False)
@@ -28,6 +29,14 @@ class InstanceGT:
     colour: tuple[float, float, float]
     held_out_deformation: bool
     """True when the deformation came from the held-out range."""
+    handle_visible: bool | None = None
+    """Mugs (frames version 2): whether the fused observed cloud shows the handle (spec
+    section 1's rule); None for other categories and for version-1 datasets."""
+
+    @property
+    def group(self) -> SymmetryGroup:
+        """The instance's symmetry group (a box's alike sides, a mug's hidden handle)."""
+        return instance_group(self.category, self.extent, self.handle_visible)
 
     def to_json(self) -> dict:
         return {
@@ -40,6 +49,7 @@ class InstanceGT:
             "deformation": self.deformation.to_json(),
             "color": [float(c) for c in self.colour],
             "held_out_deformation": self.held_out_deformation,
+            **({} if self.handle_visible is None else {"handle_visible": self.handle_visible}),
         }
 
     @classmethod
@@ -55,6 +65,7 @@ class InstanceGT:
             deformation=Deformation.from_json(data["deformation"]),
             colour=tuple(float(c) for c in data.get("color", (0.5, 0.5, 0.5))),  # type: ignore[arg-type]
             held_out_deformation=bool(data.get("held_out_deformation", False)),
+            handle_visible=None if data.get("handle_visible") is None else bool(data["handle_visible"]),
         )
 
 

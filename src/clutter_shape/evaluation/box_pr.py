@@ -24,9 +24,9 @@ from tqdm import tqdm
 
 from clutter_shape.dataset.cloud import fuse_scene
 from clutter_shape.dataset.reader import load_scene
+from clutter_shape.dataset.records import InstanceGT
 from clutter_shape.dataset.shape_predictions import load_estimates
 from clutter_shape.errors import ClutterShapeError
-from clutter_shape.evaluation.pose_eval import category_box_iou
 from clutter_shape.evaluation.segmentation_ap import SegmentationAPConfig
 from clutter_shape.evaluation.segmentation_eval import find_prediction_dirs
 from clutter_shape.geometry.pointcloud import FusionConfig
@@ -37,15 +37,15 @@ BOX_THRESHOLDS: tuple[float, ...] = tuple(round(0.10 + 0.05 * k, 2) for k in ran
 
 
 def pairwise_box_iou(
-    categories: list[str], poses: list[np.ndarray], extents: list[np.ndarray], truth: list[tuple]
+    categories: list[str], poses: list[np.ndarray], extents: list[np.ndarray], truth: list[InstanceGT]
 ) -> np.ndarray:
-    """(P, G) box IoU of every prediction with every ground-truth box (category, pose,
-    extent) of its category, 0 across categories."""
+    """(P, G) box IoU of every prediction with every ground-truth instance of its category,
+    the best over the instance's symmetry group (spec section 4), 0 across categories."""
     iou = np.zeros((len(categories), len(truth)))
     for p, (category, pose, extent) in enumerate(zip(categories, poses, extents, strict=True)):
-        for g, (true_category, true_pose, true_extent) in enumerate(truth):
-            if true_category == category:
-                iou[p, g] = category_box_iou(category, pose, extent, true_pose, true_extent)
+        for g, true in enumerate(truth):
+            if true.category == category:
+                iou[p, g] = true.group.box_iou(pose, extent, true.T_world_obj, true.extent)
     return iou
 
 
@@ -108,7 +108,7 @@ def scene_box_counts(
     every = load_estimates(pred_dir, scene_dir.name)
     labels = fuse_scene(scene, fusion, with_labels=True).labels  # the fused cloud's points of each object
     sizes = np.bincount(labels[labels >= 0], minlength=max((o.inst_id for o in scene.objects), default=0) + 1)
-    truth = [(o.category, o.T_world_obj, np.asarray(o.extent)) for o in scene.objects]
+    truth = scene.objects
     counted = np.array([sizes[o.inst_id] >= config.min_gt_points for o in scene.objects], dtype=bool)
     every_iou = pairwise_box_iou(
         [o.category for o in every], [o.T_world_obj for o in every], [o.extent for o in every], truth

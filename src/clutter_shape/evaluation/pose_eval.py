@@ -19,14 +19,14 @@ from tqdm import tqdm
 
 from clutter_shape.dataset.files import load_json
 from clutter_shape.dataset.reader import load_scene
+from clutter_shape.dataset.records import InstanceGT
 from clutter_shape.dataset.shape_predictions import OBJECTS, load_estimates
 from clutter_shape.errors import ClutterShapeError
+from clutter_shape.evaluation.provenance import require_frames_v2
 from clutter_shape.evaluation.segmentation_ap import SegmentationAPConfig, true_positives
 from clutter_shape.evaluation.segmentation_eval import find_prediction_dirs, scene_instances
-from clutter_shape.geometry.box_iou import box_iou, symmetric_box_iou
 from clutter_shape.geometry.pointcloud import FusionConfig
-from clutter_shape.objects.categories import CATEGORY_NAMES, get_category
-from clutter_shape.pose.symmetry import rotation_error
+from clutter_shape.objects.categories import CATEGORY_NAMES
 
 POSE_THRESHOLDS: tuple[tuple[str, float, float], ...] = (
     ("5deg2cm", 5.0, 0.02),
@@ -39,24 +39,15 @@ IOU_THRESHOLDS: tuple[tuple[str, float], ...] = (("IoU25", 0.25), ("IoU50", 0.5)
 METRICS: tuple[str, ...] = tuple(n for n, _, _ in POSE_THRESHOLDS) + tuple(n for n, _ in IOU_THRESHOLDS)
 
 
-def instance_pose_error(
-    category: str, predicted: np.ndarray, predicted_extent: np.ndarray, truth: np.ndarray, true_extent: np.ndarray
-) -> dict[str, float]:
-    """{"rotation_deg", "translation_m", "iou"} of one predicted pose and box against the truth."""
+def instance_pose_error(predicted: np.ndarray, predicted_extent: np.ndarray, truth: InstanceGT) -> dict[str, float]:
+    """{"rotation_deg", "translation_m", "iou"} of one predicted pose (4, 4) and box size (3,)
+    against a true instance, under the instance's symmetry group (spec section 4)."""
+    group = truth.group
     return {
-        "rotation_deg": float(rotation_error(predicted[:3, :3], truth[:3, :3], get_category(category).symmetry)),
-        "translation_m": float(np.linalg.norm(predicted[:3, 3] - truth[:3, 3])),
-        "iou": category_box_iou(category, predicted, predicted_extent, truth, true_extent),
+        "rotation_deg": float(group.rotation_error(predicted[:3, :3], truth.T_world_obj[:3, :3])),
+        "translation_m": float(np.linalg.norm(predicted[:3, 3] - truth.T_world_obj[:3, 3])),
+        "iou": group.box_iou(predicted, predicted_extent, truth.T_world_obj, truth.extent),
     }
-
-
-def category_box_iou(
-    category: str, predicted: np.ndarray, predicted_extent: np.ndarray, truth: np.ndarray, true_extent: np.ndarray
-) -> float:
-    """Exact 3D IoU of two boxes (T_world_obj, extent) of a category: for the groups with every
-    turn about z the best over turns about the axis (spec section 4)."""
-    iou = symmetric_box_iou if get_category(category).symmetry.startswith("axial") else box_iou
-    return float(iou(predicted, predicted_extent, truth, true_extent))
 
 
 def hits(row: dict) -> dict[str, bool]:
@@ -76,7 +67,10 @@ class PoseAccuracy:
     true_positives: int
     ground_truth: int
     per_category: dict[str, dict[str, float]] = field(default_factory=dict)
-    """Per category: shares of its true positives, and ``true_positives`` / ``ground_truth``."""
+    """Per category: shares of its true positives, ``true_positives`` / ``ground_truth``, and
+    ``of_ground_truth``: the shares of its counted ground truth (a missed object a miss)."""
+    category_mean: dict[str, float] = field(default_factory=dict)
+    """The mean over the categories with ground truth of their ``of_ground_truth`` shares."""
     per_instance: list[dict] = field(default_factory=list)
 
     def to_json(self) -> dict:
@@ -86,6 +80,7 @@ class PoseAccuracy:
             "true_positives": self.true_positives,
             "ground_truth": self.ground_truth,
             "per_category": self.per_category,
+            "category_mean_of_ground_truth": self.category_mean,
             "instances": self.per_instance,
         }
 
@@ -117,7 +112,7 @@ def scene_pose_rows(
     rows = []
     for m, inst in true_positives(instances, 0.5, config.min_gt_points):
         gt = truth[inst]
-        errors = instance_pose_error(gt.category, objects[m].T_world_obj, objects[m].extent, gt.T_world_obj, gt.extent)
+        errors = instance_pose_error(objects[m].T_world_obj, objects[m].extent, gt)
         rows.append({"scene": scene.name, "inst_id": inst, "category": gt.category, **errors})
     sizes = np.bincount(instances.gt_instance[instances.gt_instance >= 0], minlength=max(truth, default=0) + 1)
     counted: dict[str, int] = {}
@@ -139,6 +134,7 @@ def evaluate_pose_split(
     config: SegmentationAPConfig | None = None,
     progress: bool = True,
 ) -> PoseAccuracy:
+    require_frames_v2(split_dir)
     fusion, config = fusion or FusionConfig(), config or SegmentationAPConfig()
     rows: list[dict] = []
     counted: dict[str, int] = {}
@@ -157,6 +153,11 @@ def evaluate_pose_split(
                 **_shares(mine, len(mine)),
                 "true_positives": len(mine),
                 "ground_truth": counted.get(name, 0),
+                "of_ground_truth": _shares(mine, counted.get(name, 0)),
             }
+    seen = [c["of_ground_truth"] for c in per_category.values() if c["ground_truth"]]
+    mean = {m: float(np.mean([c[m] for c in seen])) if seen else 0.0 for m in METRICS}
     overall = _shares(rows, len(rows))
-    return PoseAccuracy(overall, _shares(rows, ground_truth), len(rows), ground_truth, per_category, rows)
+    return PoseAccuracy(
+        overall, _shares(rows, ground_truth), len(rows), ground_truth, per_category, mean, per_instance=rows
+    )

@@ -30,6 +30,21 @@ class Provenance:
         return self.reason is None
 
 
+def require_frames_v2(split_dir: Path) -> None:
+    """Refuse, in one line, a split whose dataset was written with frames version 1: its
+    poses are in frames no geometry fixes, so pose errors against them mean nothing. A
+    split without a ``dataset.json`` passes (a plain BOP folder has no such record)."""
+    path = Path(split_dir).parent / layout.DATASET_JSON
+    if not path.is_file():
+        return
+    manifest = load_json(path)
+    if isinstance(manifest, dict) and manifest.get("format") == layout.FORMAT_V1:
+        raise ClutterShapeError(
+            f"{path}: a {layout.FORMAT_V1} dataset (canonical frames version 1) has no pose metrics; "
+            f"simulate it again (clutter-shape simulate writes {layout.FORMAT})"
+        )
+
+
 def is_training_split(name: str) -> bool:
     """Splits the training commands read: ``train`` and names that start with it."""
     return name.startswith("train")

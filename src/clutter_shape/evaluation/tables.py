@@ -9,6 +9,7 @@ import numpy as np
 
 from clutter_shape.errors import ClutterShapeError
 from clutter_shape.evaluation.pose_eval import METRICS
+from clutter_shape.objects.categories import CATEGORY_NAMES
 
 CLUTTER_LEVELS = {(5, 15): "Random", (5, 5): "Easy", (10, 10): "Normal", (15, 15): "Hard"}
 """Table columns by the split's objects per scene (dataset.json)."""
@@ -96,6 +97,23 @@ def pose_table(results: dict[str, dict[str, dict]]) -> str:
         return f"{shares} | {r['true_positives']} / {r['ground_truth']}"
 
     return _split_rows(results, METRICS, "TP / GT", cells)
+
+
+def pose_category_table(results: dict[str, dict[str, dict]], metric: str = "10deg5cm") -> str:
+    """One pose metric per category: ``results[method][column]`` = ``PoseAccuracy.to_json()``
+    -> Markdown, a row per (method, column), the share of each category's ground truth (%)
+    within ``metric`` and the mean over categories."""
+    names = tuple(
+        n for n in CATEGORY_NAMES if any(n in r["per_category"] for c in results.values() for r in c.values())
+    )
+
+    def cells(r: dict) -> str:
+        shares = [
+            f"{r['per_category'][n]['of_ground_truth'][metric]:.1f}" if n in r["per_category"] else "-" for n in names
+        ]
+        return " | ".join(shares) + f" | {r['category_mean_of_ground_truth'][metric]:.1f}"
+
+    return _split_rows(results, names, "mean", cells)
 
 
 BOX_COLUMNS = ("mAP", "mAR", "F1", "AP10", "AP25", "AP50")

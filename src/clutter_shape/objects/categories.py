@@ -12,14 +12,19 @@ from typing import Literal
 
 from clutter_shape.errors import ClutterShapeError
 
-UpRule = Literal["mesh_z", "longest"]
-Symmetry = Literal["none", "box", "axial", "axial_flip"]
+Symmetry = Literal["none", "box", "axial", "axial_flip", "flip_y", "sphere"]
 """A category's symmetry group in its canonical frame (spec section 4, "Pose error"):
-``none``; ``box``: the identity and the three turns by 180 degrees about x, y and z (a box's
-canonical frame has free signs); ``axial``: every rotation about z (bowl and cup: their
-opening tells up from down); ``axial_flip``: every rotation about z and the flip about x
-(can, marker, fruit: up and down look alike). Pose losses and metrics both read it."""
-XRule = Literal["footprint", "handle", "arc"]
+``none``; ``box``: the identity and the turns by 180 degrees about x, y and z, plus, per
+instance, the quarter turns between sides of nearly equal length; ``axial``: every rotation
+about z (the opening or the cap tells up from down); ``axial_flip``: every rotation about z
+and the flip about x (can, marker); ``flip_y``: the identity and the turn about y (a banana's
+tips look alike); ``sphere``: every rotation (fruit). A mug's group is ``none`` while its
+handle is seen and ``axial`` when it is not (:func:`clutter_shape.objects.symmetry.instance_group`).
+Pose losses, the pose search and the metrics all read it."""
+FrameRule = Literal[
+    "flat_box", "tall_box", "revolution", "long_axis", "opening", "bottle", "pear", "banana", "mug", "principal"
+]
+"""How the canonical frame (version 2) is found from the surface: :mod:`clutter_shape.objects.canonical`."""
 
 
 @dataclass(frozen=True)
@@ -34,32 +39,24 @@ class Category:
     concave: bool
     """Needs a convex decomposition for collisions (mug, bowl, cup): a single convex
     hull would fill the opening and objects would rest on an invisible lid."""
-    up: UpRule = "mesh_z"
-    """How the canonical z axis is found: ``mesh_z`` keeps the model's own up axis
-    (YCB scans stand on a turntable, so their z is the natural up); ``longest`` uses
-    the principal axis of largest extent (the symmetry axis of a marker)."""
+    frame: FrameRule
+    """The rule of the canonical frame, version 2 (spec section 1's table)."""
     symmetry: Symmetry = "none"
     """The symmetry group the pose metrics and the pose network's loss use (``Symmetry``)."""
-    x_axis: XRule = "footprint"
-    """How the canonical x axis is found: ``footprint`` takes the long side of the
-    tightest rectangle around the footprint; ``handle`` points at the footprint point
-    farthest from the vertical axis through the centroid (a mug's handle); ``arc``: the
-    footprint's long side, turned so the bend's convex side faces +y (a banana's back: its
-    stem and tip barely differ, so the reach rule would pick a side at random)."""
 
 
 CATEGORIES: tuple[Category, ...] = (
-    Category("box", symmetric=False, concave=False, symmetry="box"),
-    Category("tall_box", symmetric=False, concave=False, symmetry="box"),
-    Category("can", symmetric=True, concave=False, symmetry="axial_flip"),
-    Category("bottle", symmetric=False, concave=False),
-    Category("marker", symmetric=True, concave=False, up="longest", symmetry="axial_flip"),
-    Category("banana", symmetric=False, concave=False, x_axis="arc"),
-    Category("pear", symmetric=False, concave=False),
-    Category("fruit", symmetric=True, concave=False, symmetry="axial_flip"),
-    Category("mug", symmetric=False, concave=True, x_axis="handle"),
-    Category("bowl", symmetric=True, concave=True, symmetry="axial"),
-    Category("cup", symmetric=True, concave=True, symmetry="axial"),
+    Category("box", symmetric=False, concave=False, frame="flat_box", symmetry="box"),
+    Category("tall_box", symmetric=False, concave=False, frame="tall_box", symmetry="box"),
+    Category("can", symmetric=True, concave=False, frame="revolution", symmetry="axial_flip"),
+    Category("bottle", symmetric=False, concave=False, frame="bottle", symmetry="axial"),
+    Category("marker", symmetric=True, concave=False, frame="long_axis", symmetry="axial_flip"),
+    Category("banana", symmetric=False, concave=False, frame="banana", symmetry="flip_y"),
+    Category("pear", symmetric=False, concave=False, frame="pear", symmetry="axial"),
+    Category("fruit", symmetric=True, concave=False, frame="principal", symmetry="sphere"),
+    Category("mug", symmetric=False, concave=True, frame="mug", symmetry="none"),
+    Category("bowl", symmetric=True, concave=True, frame="opening", symmetry="axial"),
+    Category("cup", symmetric=True, concave=True, frame="opening", symmetry="axial"),
 )
 
 CATEGORY_NAMES: tuple[str, ...] = tuple(c.name for c in CATEGORIES)

@@ -12,6 +12,7 @@ estimator regresses later.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -87,6 +88,10 @@ def deform_vertices(vertices: np.ndarray, deformation: Deformation) -> tuple[np.
     return deformed - offset, offset
 
 
+MAX_DRAWS = 10_000
+"""Draws a deformation may take before its range is called unusable for a shape."""
+
+
 @dataclass(frozen=True)
 class DeformationRange:
     """A box of deformation parameters: every scale factor and eps in its interval."""
@@ -112,13 +117,29 @@ class DeformationConfig:
     train: DeformationRange = field(default_factory=lambda: DeformationRange((0.85, 1.15), (-0.15, 0.15)))
     outer: DeformationRange = field(default_factory=lambda: DeformationRange((0.75, 1.25), (-0.25, 0.25)))
 
-    def sample(self, rng: np.random.Generator, symmetric: bool, held_out: bool) -> Deformation:
-        """Draw one deformation; ``symmetric`` ties a_x = a_y so round objects stay round."""
+    def sample(
+        self,
+        rng: np.random.Generator,
+        symmetric: bool,
+        held_out: bool,
+        keeps_frame: Callable[[Deformation], bool] | None = None,
+    ) -> Deformation:
+        """Draw one deformation; ``symmetric`` ties a_x = a_y so round objects stay round.
+        ``keeps_frame`` rejects draws whose deformed shape would have another canonical frame
+        (a box stretched until its y outgrows its x): they are drawn again, up to
+        ``MAX_DRAWS`` times."""
         box = self.outer if held_out else self.train
-        while True:
+        for _ in range(MAX_DRAWS):
             scale = rng.uniform(box.scale[0], box.scale[1], size=3)
             if symmetric:
                 scale[1] = scale[0]
             surface = float(rng.uniform(box.surface[0], box.surface[1]))
-            if not held_out or not self.train.contains(scale, surface):
-                return Deformation(scale=(float(scale[0]), float(scale[1]), float(scale[2])), surface=surface)
+            if held_out and self.train.contains(scale, surface):
+                continue
+            drawn = Deformation(scale=(float(scale[0]), float(scale[1]), float(scale[2])), surface=surface)
+            if keeps_frame is None or keeps_frame(drawn):
+                return drawn
+        raise ClutterShapeError(
+            f"no deformation of the {'held-out' if held_out else 'training'} range in {MAX_DRAWS} draws keeps "
+            "the shape's canonical frame (its sides are too alike for the frame's order)"
+        )

@@ -262,18 +262,9 @@ def _canonical_mesh(model: ObjectModel) -> ModelMesh:
     vertices = np.asarray(raw.vertices, dtype=np.float64) * model.scale
     transform = model.transform
     if transform is None:
+        # The named up axis only settles the senses the category's frame leaves free.
         up = np.asarray(_UP_AXES[model.up or "z"], dtype=np.float64)
-        pre = np.eye(4)
-        if model.up not in (None, "z"):
-            # Turn the named up axis onto +z before the category rule runs.
-            axis = np.cross(up, [0.0, 0.0, 1.0])
-            angle = np.arccos(np.clip(up[2], -1.0, 1.0))
-            if np.linalg.norm(axis) < 1e-9:
-                axis = np.array([1.0, 0.0, 0.0])
-            pre[:3, :3] = trimesh.transformations.rotation_matrix(angle, axis)[:3, :3]
-        moved = trimesh.Trimesh(vertices @ pre[:3, :3].T, raw.faces, process=False)
-        category = get_category(model.category)
-        transform = canonical_transform(moved, category.up, category.x_axis) @ pre
+        transform = canonical_transform(trimesh.Trimesh(vertices, raw.faces, process=False), model.category, up)
     vertices = vertices @ transform[:3, :3].T + transform[:3, 3]
     extent = vertices.max(axis=0) - vertices.min(axis=0)
     if not np.all(extent > 1e-4):

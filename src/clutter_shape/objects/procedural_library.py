@@ -29,7 +29,7 @@ from clutter_shape.objects.categories import CATEGORY_NAMES
 from clutter_shape.objects.procedural import ProceduralMesh, generate, load_ranges, sample_parameters
 
 PROCEDURAL_PREFIX = "procedural:"
-GENERATOR_VERSION = "3"
+GENERATOR_VERSION = "4"
 """Bump when a generator changes its output: cached meshes of other versions are not used."""
 
 

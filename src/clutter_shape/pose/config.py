@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 from clutter_shape.config_json import JsonSettings
+from clutter_shape.pose.icp import IcpConfig
 from clutter_shape.pose.joint_fit import JointFitConfig
 from clutter_shape.pose.rigid_fit import RansacConfig
+from clutter_shape.pose.views import FreeSpaceConfig
 
 
 @dataclass(frozen=True)
@@ -68,12 +71,30 @@ class PoseEstimateConfig:
     Chosen on the 20 `data/val` scenes with the shipped network and 64 search points (share
     within 10 deg 5 cm, ground-truth segments): 52.2% at 1, 52.7% at 3; with 128 points
     49.5% at 0.2, 50.5% at 1, 51.1% at 3 (docs/pose.md)."""
+    network_turns: bool = True
+    """Start the search also from the network's rotation turned onto each of its own axes
+    (the 23 other proper signed permutations): its axes are mostly right, their directions
+    (a mug's handle, a bottle's cap) often not."""
+    start_spacing: float = 1.0
+    """Degrees (under the instance's group) within which a start repeats an earlier one and is
+    dropped: the fit converges from 15-20 degrees, so closer starts mostly cost time."""
+    revolution_starts: bool = True
+    """Start cans, cups, bowls, mugs and bottles also about the axis of revolution that their
+    points' normals meet, every 45 degrees."""
     search: JointFitConfig = field(
         default_factory=lambda: JointFitConfig(steps=15, learning_rate=0.03, scale_prior=0.1, points=64)
     )
     """The short fit from every starting rotation (``pose.hypotheses``); the best-scored wins."""
+    free_space: FreeSpaceConfig = field(default_factory=FreeSpaceConfig)
+    """Every fitted hypothesis drawn into the scene's depth images (``pose.views``): surface
+    in front of the measured depth adds to its score (when the source observes the views)."""
     joint_fit: JointFitConfig = field(default_factory=JointFitConfig)
-    """The final fit of the winner with the shape stage's alpha (``shape.estimate``)."""
+    """The final fit of the winner with the shape stage's alpha (``shape.estimate``), by Adam
+    on sampled points (``final`` adam or both)."""
+    icp: IcpConfig = field(default_factory=IcpConfig)
+    """The final refinement on every observed point (``pose.icp``; ``final`` icp or both)."""
+    final: Literal["adam", "icp", "both"] = "icp"
+    """Which final fit places the winner: ``both`` runs Adam's, then ICP from it."""
     min_points: int = 20
     """Segments with fewer observed points get no pose (``estimate`` skips them)."""
     seed: int = 0

@@ -23,10 +23,10 @@ from torch import nn
 from clutter_shape.dataset.shape_predictions import EstimatedObject
 from clutter_shape.errors import ClutterShapeError
 from clutter_shape.objects.categories import CATEGORIES, category_id
+from clutter_shape.objects.symmetry import group_of_kind
 from clutter_shape.pose.config import PoseNetConfig
 from clutter_shape.pose.model_io import load_pose_network, save_pose_network
 from clutter_shape.pose.network import COORD_SCALE, EdgeConv, _PointDense, edge_features
-from clutter_shape.pose.symmetry import symmetry_rotations
 from clutter_shape.shape.estimate import skip_record
 from clutter_shape.shape.pose import Segment
 from clutter_shape.shape.regressor import TemplateBank
@@ -91,11 +91,14 @@ def direct_loss(
     rows = []
     for b, c in enumerate(category.tolist()):
         symmetry = CATEGORIES[c].symmetry
+        if symmetry == "sphere":  # every rotation is right
+            rows.append(z[b].sum() * 0)
+            continue
         if symmetry in ("axial", "axial_flip"):
             cosine = z[b] @ rotation[b, :, 2]
             rows.append(1 - (cosine.abs() if symmetry == "axial_flip" else cosine))
             continue
-        group = torch.from_numpy(symmetry_rotations(symmetry)).to(rotation)
+        group = torch.from_numpy(group_of_kind(symmetry).elements).to(rotation)
         turned = rotation[b] @ group  # (G, 3, 3): every equally right rotation
         costs = (1 - turned[:, :, 2] @ z[b]) + (1 - turned[:, :, 0] @ x[b])
         rows.append(costs.min())

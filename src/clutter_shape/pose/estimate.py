@@ -3,6 +3,7 @@ category alone (no scene_objects.json, no masks), batched over a scene's segment
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 
 import numpy as np
@@ -10,18 +11,26 @@ import torch
 
 from clutter_shape.geometry.transforms import make_transform
 from clutter_shape.objects.categories import category_id, get_category
+from clutter_shape.objects.deformation import Deformation, deform_vertices
+from clutter_shape.objects.symmetry import SIGNED_PERMUTATIONS, instance_group
 from clutter_shape.pose.config import PoseEstimateConfig
 from clutter_shape.pose.hypotheses import rotation_hypotheses
-from clutter_shape.pose.joint_fit import CM, JointFitConfig, fit_pose_and_scale
+from clutter_shape.pose.icp import refine_pose_and_scale, template_samples
+from clutter_shape.pose.joint_fit import CM, JointFitConfig, fit_pose_and_scale, template_bases
 from clutter_shape.pose.losses import symmetric_targets
 from clutter_shape.pose.model_io import load_pose_model
 from clutter_shape.pose.network import CanonicalCoordNet
 from clutter_shape.pose.rigid_fit import RansacConfig, ransac_rigid
+from clutter_shape.pose.views import DepthView, free_space_cost
 from clutter_shape.shape.config import EstimateConfig
 from clutter_shape.shape.model_io import load_shape_model
 from clutter_shape.shape.pose import FirstEstimate, Segment
 from clutter_shape.shape.regressor import TemplateBank
 from clutter_shape.shape.samples import fixed_count
+
+REVOLVED = ("revolution", "opening", "mug", "bottle")
+"""Frame rules whose z is an axis of revolution (or nearly: a bottle's body), which the search
+also starts from (``pose.hypotheses.about_revolution_axis``)."""
 
 
 def predict_coordinates(
@@ -71,6 +80,8 @@ class EstimatedPose:
         bank: TemplateBank | None = None,
         scale_range: tuple[float, float] | None = None,
     ):
+        self.views: list[DepthView] = []
+        """The scene's depth images the hypotheses are checked against (``observing``)."""
         self.model = load_pose_model(model, device)
         self.config = config or PoseEstimateConfig()
         self.device = device
@@ -79,9 +90,44 @@ class EstimatedPose:
             bank, scale_range = shape.bank(fitting.samples, fitting.seed), shape.config.scale_range
         self.bank, self.scale_range = bank, scale_range
 
+    def observing(self, views: list[DepthView]) -> EstimatedPose:
+        """This source for one scene: the same models, its hypotheses checked against ``views``
+        (``pose.views``). Without views a hypothesis is scored on its points alone."""
+        bound = copy.copy(self)
+        bound.views = list(views)
+        return bound
+
     def refit(self, first: FirstEstimate) -> tuple[list[np.ndarray], np.ndarray]:
         """Poses and alpha fitted together to each segment's observed points, from the poses
-        and the shape stage's alpha and eps (``config.joint_fit``), every segment in one batch."""
+        and the shape stage's alpha and eps: ``config.final`` says by which fit (ICP on every
+        point, ``config.icp``; Adam on sampled points, ``config.joint_fit``; or both in turn)."""
+        poses, scale = first.poses, first.scale
+        if self.config.final in ("adam", "both"):
+            poses, scale = self._adam_refit(first)
+        if self.config.final in ("icp", "both"):
+            poses, scale = self._icp_refit(first, poses, scale)
+        return poses, scale
+
+    def _icp_refit(
+        self, first: FirstEstimate, poses: list[np.ndarray], scale: np.ndarray
+    ) -> tuple[list[np.ndarray], np.ndarray]:
+        """Each winner refined on all of its observed points (``pose.icp``), its eps held."""
+        config = self.config.icp
+        if config.iterations == 0:
+            return poses, scale
+        out_poses, out_scale = [], np.array(scale, dtype=np.float64)
+        for k, (segment, key) in enumerate(zip(first.segments, first.keys, strict=True)):
+            vertices, _ = deform_vertices(self.bank.vertices[key].numpy(), Deformation(surface=float(first.surface[k])))
+            base, normals = template_samples(vertices, self.bank.faces[key].numpy(), config.samples, config.seed)
+            tied = get_category(self.bank.category_of(key)).symmetric
+            pose, alpha = refine_pose_and_scale(
+                segment.points, base, normals, poses[k], out_scale[k], config, self.scale_range, tied, first.scale_free
+            )
+            out_poses.append(pose)
+            out_scale[k] = alpha
+        return out_poses, out_scale
+
+    def _adam_refit(self, first: FirstEstimate) -> tuple[list[np.ndarray], np.ndarray]:
         config = self.config.joint_fit
         if config.steps == 0:
             return first.poses, first.scale
@@ -125,13 +171,26 @@ class EstimatedPose:
             )
         starts: list[tuple[int, np.ndarray]] = []  # (segment row, T start)
         for row, (segment, start) in enumerate(zip(chosen, network, strict=True)):
-            extra = None if start is None else start[None, :3, :3]
-            rotations = rotation_hypotheses(segment.points, get_category(segment.category).symmetry, extra)
+            extra = None
+            if start is not None:
+                extra = start[None, :3, :3]
+                if self.config.network_turns:
+                    extra = np.concatenate([extra, start[:3, :3] @ SIGNED_PERMUTATIONS[1:]])
+            revolution = self.config.revolution_starts and get_category(segment.category).frame in REVOLVED
+            rotations = rotation_hypotheses(
+                segment.points, instance_group(segment.category), extra, self.config.start_spacing, revolution
+            )
             centre = segment.points.mean(axis=0)
             for h, rotation in enumerate(rotations):
                 translation = start[:3, 3] if (start is not None and h == 0) else centre
                 starts.append((row, make_transform(rotation, translation)))
-        fitted, score = search(self.bank, chosen, starts, self.config.search, self.scale_range, self.config.seed)
+        fitted, alpha, score = search(self.bank, chosen, starts, self.config.search, self.scale_range, self.config.seed)
+        free = self.config.free_space
+        if self.views and free.weight > 0:
+            keys = [chosen[row].category for row, _ in starts]
+            score = score + free.weight * free_space_cost(
+                self.views, hypothesis_surfaces(self.bank, keys, np.stack(fitted), alpha, free.samples), free
+            )
         if self.config.network and self.config.agreement > 0:
             rows = np.array([row for row, _ in starts])
             score = score + self.config.agreement * disagreement(
@@ -154,8 +213,8 @@ def disagreement(
     network predicted for them (k, n, 3), under each category's symmetry."""
     rotation, translation = poses[:, :3, :3], poses[:, :3, 3]
     placed = np.einsum("knj,kji->kni", observed - translation[:, None], rotation)  # R^T (p - t)
-    ids = torch.tensor([category_id(c) for c in categories])
-    aligned = symmetric_targets(torch.from_numpy(coords), torch.from_numpy(placed), ids).numpy()
+    groups = [instance_group(c) for c in categories]
+    aligned = symmetric_targets(torch.from_numpy(coords), torch.from_numpy(placed), groups).numpy()
     squared = np.minimum(((aligned - coords) ** 2).sum(axis=-1), cap**2)
     return squared.mean(axis=1) * CM**2
 
@@ -167,13 +226,13 @@ def search(
     config: JointFitConfig,
     scale_range: tuple[float, float],
     seed: int,
-) -> tuple[list[np.ndarray], np.ndarray]:
-    """The fitted pose and score (lower is better) of every start ((segment row, T start)
-    pairs), from the undeformed template of the segment's category."""
+) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
+    """The fitted pose, alpha (m, 3) and score (m,) (lower is better) of every start ((segment
+    row, T start) pairs), from the undeformed template of the segment's category."""
     rng = np.random.default_rng(seed)
     sampled = [fixed_count(s.points, config.points, rng) for s in segments]
     count = len(starts)
-    poses, _, score = fit_rows(
+    poses, alpha, score = fit_rows(
         bank,
         [segments[row].category for row, _ in starts],
         [sampled[row] for row, _ in starts],
@@ -183,7 +242,17 @@ def search(
         config,
         scale_range,
     )
-    return list(poses), score
+    return list(poses), alpha, score
+
+
+def hypothesis_surfaces(
+    bank: TemplateBank, keys: list[str], poses: np.ndarray, alpha: np.ndarray, count: int
+) -> np.ndarray:
+    """(m, count, 3) world points on each hypothesis' template ``keys[i]`` stretched by
+    ``alpha[i]`` (3,) and placed at ``poses[i]`` (4, 4): the template's fixed uniform samples."""
+    base = template_bases(bank, keys, torch.zeros(len(keys), dtype=torch.float64)).numpy()[:, :count]
+    local = base * alpha[:, None, :]
+    return np.einsum("mij,msj->msi", poses[:, :3, :3], local) + poses[:, None, :3, 3]
 
 
 def fit_rows(

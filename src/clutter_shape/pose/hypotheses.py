@@ -5,33 +5,22 @@ truth: the principal axes of the observed points, each canonical axis on each of
 either sign (the 24 proper signed permutations: an elongated or flat object's axes are
 among them, up to the partial view's tilt); upright and upside down with x along the
 footprint's long side (a pile holds many standing cans, cups and mugs); and whatever
-``extra`` rotations are given (the network's). Starts that the category's symmetry makes
-the same are kept once.
+``extra`` rotations are given (the network's, and optionally the network's turned onto each
+of its own axes: a network that finds an object's axes but mixes up their directions, a
+mug's handle or a bottle's cap, is one of those turns from the truth). Starts that the
+instance's group makes the same are kept once.
 """
 
 from __future__ import annotations
 
-import itertools
-
 import numpy as np
 
-from clutter_shape.objects.categories import Symmetry
-from clutter_shape.pose.symmetry import rotation_error
+from clutter_shape.geometry.revolution import axis_of_revolution, estimated_normals
+from clutter_shape.objects.symmetry import SIGNED_PERMUTATIONS, SymmetryGroup
 
-
-def _signed_permutations() -> np.ndarray:
-    """(24, 3, 3) the proper rotations that map the axes onto the axes."""
-    out = []
-    for order in itertools.permutations(range(3)):
-        for signs in itertools.product((1.0, -1.0), repeat=3):
-            matrix = np.zeros((3, 3))
-            matrix[list(order), range(3)] = signs
-            if np.linalg.det(matrix) > 0:
-                out.append(matrix)
-    return np.stack(out)
-
-
-SIGNED_PERMUTATIONS = _signed_permutations()
+REVOLUTION_TURNS = 8
+"""Starts about an axis of revolution: every 45 degrees, inside the fit's 15-20 degree basin
+from the nearest."""
 
 
 def principal_axes(points: np.ndarray) -> np.ndarray:
@@ -57,20 +46,44 @@ def upright(points: np.ndarray) -> np.ndarray:
     return np.stack(out)
 
 
+def about_revolution_axis(points: np.ndarray, turns: int = REVOLUTION_TURNS) -> np.ndarray:
+    """(2 turns, 3, 3) rotations with canonical z along the axis of revolution that the
+    points' estimated normals meet (``geometry.revolution``; a partial view of a can, a cup
+    or a mug's body is enough), either way, turned about it in ``turns`` even steps."""
+    normals = estimated_normals(points)
+    axis, _ = axis_of_revolution(points, normals)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    out = []
+    for z in (axis, -axis):
+        x0 = helper - (helper @ z) * z
+        x0 /= np.linalg.norm(x0)
+        y0 = np.cross(z, x0)
+        for angle in np.arange(turns) * 2 * np.pi / turns:
+            x = np.cos(angle) * x0 + np.sin(angle) * y0
+            out.append(np.stack([x, np.cross(z, x), z], axis=1))
+    return np.stack(out)
+
+
 def rotation_hypotheses(
-    points: np.ndarray, symmetry: Symmetry, extra: np.ndarray | None = None, tolerance: float = 1.0
+    points: np.ndarray,
+    group: SymmetryGroup,
+    extra: np.ndarray | None = None,
+    tolerance: float = 1.0,
+    revolution: bool = False,
 ) -> np.ndarray:
     """(H, 3, 3) starting rotations of an instance's observed ``points`` (n, 3), ``extra``
-    (m, 3, 3) first, without two that the ``symmetry`` makes the same (within ``tolerance``
-    degrees)."""
+    (m, 3, 3) first, without two that the ``group`` makes the same (within ``tolerance``
+    degrees); with ``revolution``, also about the points' axis of revolution."""
     candidates = [] if extra is None else list(extra)
     candidates += list(principal_axes(points) @ SIGNED_PERMUTATIONS)
     candidates += list(upright(points))
+    if revolution and len(points) >= 12:
+        candidates += list(about_revolution_axis(points))
     kept: list[np.ndarray] = []
     for rotation in candidates:
         if (
             not kept
-            or rotation_error(np.stack(kept), np.broadcast_to(rotation, (len(kept), 3, 3)), symmetry).min() > tolerance
+            or group.rotation_error(np.stack(kept), np.broadcast_to(rotation, (len(kept), 3, 3))).min() > tolerance
         ):
             kept.append(rotation)
     return np.stack(kept)

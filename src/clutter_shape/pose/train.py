@@ -13,13 +13,12 @@ import torch
 
 from clutter_shape.errors import ClutterShapeError
 from clutter_shape.geometry.transforms import rotation_z, transform_points
-from clutter_shape.objects.categories import CATEGORY_NAMES, category_id, get_category
+from clutter_shape.objects.categories import CATEGORY_NAMES, category_id
 from clutter_shape.pose.config import PoseEstimateConfig, PoseNetConfig, PoseTrainConfig
 from clutter_shape.pose.estimate import network_poses
 from clutter_shape.pose.losses import coordinate_loss
 from clutter_shape.pose.model_io import save_pose_model
 from clutter_shape.pose.network import CanonicalCoordNet
-from clutter_shape.pose.symmetry import rotation_error
 from clutter_shape.shape.samples import ShapeSample, fixed_count, load_shape_samples
 from clutter_shape.training import Batch, Epochs, Run, fit
 
@@ -53,7 +52,7 @@ def pose_errors(predicted: list[np.ndarray], samples: list[ShapeSample]) -> tupl
     """Rotation error (degrees, symmetric-aware) and translation error (m) of each sample."""
     rotation = np.array(
         [
-            float(rotation_error(T[:3, :3], s.T_world_obj[:3, :3], get_category(s.category).symmetry))
+            float(s.group.rotation_error(T[:3, :3], s.T_world_obj[:3, :3]))
             for T, s in zip(predicted, samples, strict=True)
         ]
     )
@@ -156,11 +155,11 @@ class _PoseHooks:
         return chosen, np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs]), category
 
     def loss(self, network: CanonicalCoordNet, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
-        _, world, canonical, category = self.augmented(batch)
+        chosen, world, canonical, category = self.augmented(batch)
         device = self.train.device
         target = torch.from_numpy(canonical).to(device)
         predicted, _ = network(torch.from_numpy(world).to(device), category)
-        loss = coordinate_loss(predicted, target, category).mean()
+        loss = coordinate_loss(predicted, target, [s.group for s in chosen]).mean()
         return loss, {"train_loss": float(loss.detach())}
 
     def validate(self, network: CanonicalCoordNet) -> dict[str, float]:

@@ -47,19 +47,18 @@ def object_rows(scene: SceneData, objects: list[EstimatedObject]) -> list[Object
     extent_mm = [tuple(float(v) for v in 1000 * np.asarray(o.extent)) for o in objects]
     if scene.objects is None:
         return [ObjectRow(o.id, o.category, o.score, o.num_points, e) for o, e in zip(objects, extent_mm, strict=True)]  # type: ignore[arg-type]
-    truth = [(t.category, t.T_world_obj, np.asarray(t.extent)) for t in scene.objects]
     iou = pairwise_box_iou(
-        [o.category for o in objects], [o.T_world_obj for o in objects], [o.extent for o in objects], truth
+        [o.category for o in objects], [o.T_world_obj for o in objects], [o.extent for o in objects], scene.objects
     )
     scores = np.array([o.score for o in objects])
     overlap = np.nextafter(0.0, 1.0)  # any overlap at all pairs an object
-    match = greedy_matches(iou, scores, np.ones(len(truth), dtype=bool), overlap)
+    match = greedy_matches(iou, scores, np.ones(len(scene.objects), dtype=bool), overlap)
     rows = []
     for obj, extent, g in zip(objects, extent_mm, match, strict=True):
         row = ObjectRow(obj.id, obj.category, obj.score, obj.num_points, extent)  # type: ignore[arg-type]
         if g >= 0:
             true = scene.objects[g]
-            errors = instance_pose_error(obj.category, obj.T_world_obj, obj.extent, true.T_world_obj, true.extent)
+            errors = instance_pose_error(obj.T_world_obj, obj.extent, true)
             translation_mm = 1000 * errors["translation_m"]
             row = replace(
                 row,

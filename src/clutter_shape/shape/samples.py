@@ -19,6 +19,7 @@ from clutter_shape.dataset.reader import load_scene
 from clutter_shape.errors import ClutterShapeError
 from clutter_shape.geometry.pointcloud import FusionConfig
 from clutter_shape.geometry.transforms import invert_transform, transform_points
+from clutter_shape.objects.symmetry import SymmetryGroup
 
 
 @dataclass(frozen=True, eq=False)
@@ -33,6 +34,8 @@ class ShapeSample:
     T_world_obj: np.ndarray | None = None
     """(4, 4) the true pose: the observed points in the world are T_world_obj applied to
     ``observed`` (what the pose network learns to undo)."""
+    group: SymmetryGroup | None = None
+    """The instance's symmetry group (``InstanceGT.group``): what the pose loss forgives."""
 
 
 def scene_shape_samples(
@@ -52,7 +55,9 @@ def scene_shape_samples(
         observed = transform_points(invert_transform(obj.T_world_obj), cloud.points[mask]).astype(np.float32)
         truth = shapes[obj.inst_id]
         pick = np.random.default_rng(obj.inst_id).choice(len(truth), min(truth_points, len(truth)), replace=False)
-        samples.append(ShapeSample(scene.name, obj.inst_id, obj.category, observed, truth[pick], obj.T_world_obj))
+        samples.append(
+            ShapeSample(scene.name, obj.inst_id, obj.category, observed, truth[pick], obj.T_world_obj, obj.group)
+        )
     return samples
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +12,9 @@ from scipy.spatial.transform import Rotation
 from clutter_shape.bullet import pybullet as pb
 from clutter_shape.dataset.records import InstanceGT, SceneRecord, ViewRecord
 from clutter_shape.geometry.camera import Camera
+from clutter_shape.geometry.pointcloud import FusionConfig, fuse_views
 from clutter_shape.geometry.transforms import transform_points
+from clutter_shape.objects.handles import handle_mask, handle_visible
 from clutter_shape.objects.instance import InstanceGeometry, instance_geometry
 from clutter_shape.objects.library import InstanceSet, ObjectLibrary
 from clutter_shape.sim.config import SimulationConfig
@@ -26,6 +29,9 @@ def scene_seed(seed: int, index: int) -> int:
     """The seed of scene ``index`` of a run with ``seed``: independent of worker order."""
     return int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
 
+
+HANDLE_SAMPLES = 8192
+"""True surface points a mug's handle is found among (uniform over the area)."""
 
 SENSOR_STREAM = 0x5E4
 """Key of the sensor model's random stream: drawn apart from the scene's own generator,
@@ -81,7 +87,7 @@ class Simulator:
         """One scene of ``num_objects`` drops, fully determined by ``seed``."""
         cfg = self.config
         rng = np.random.default_rng(seed)
-        specs = sample_instances(rng, self.pool, num_objects, cfg.deformation, cfg.colour_range)
+        specs = sample_instances(rng, self.library, self.pool, num_objects, cfg.deformation, cfg.colour_range)
         light = random_light(rng)
         geometries = [instance_geometry(self.library, s.model, s.deformation) for s in specs]
         sample_seeds = rng.integers(0, 2**31 - 1, size=len(specs))
@@ -142,6 +148,7 @@ class Simulator:
         views = self._render_views(
             light, [bodies[i] for i in kept], [geometries[i] for i in kept], instances, sensor_rng
         )
+        instances = self._with_handle_visibility(instances, [geometries[i] for i in kept], views)
         settle = {
             "steps_with_walls": steps_walls,
             "steps_without_walls": steps_free,
@@ -150,6 +157,26 @@ class Simulator:
         return SceneRecord(
             seed=seed, instances=instances, gt_points=gt_points, views=views, removed=removed, settle=settle
         )
+
+    def _with_handle_visibility(
+        self, instances: list[InstanceGT], geometries: list[InstanceGeometry], views: list[ViewRecord]
+    ) -> list[InstanceGT]:
+        """Each mug with ``handle_visible`` (spec section 1): whether the fused observed cloud,
+        as every reader fuses it, has points on the handle's true surface."""
+        mugs = [k for k, inst in enumerate(instances) if inst.category == "mug"]
+        if not mugs:
+            return instances
+        parts = []
+        for view in views:
+            points, pixels = view.camera.backproject(view.depth)
+            parts.append((points, np.zeros((len(points), 3), np.uint8), np.full(len(pixels), -1, np.int32)))
+        cloud, _ = fuse_views(parts, FusionConfig(workspace_size=self.config.workspace.size))
+        out = list(instances)
+        for k in mugs:
+            surface = geometries[k].sample_surface(HANDLE_SAMPLES, seed=k)
+            handle = transform_points(instances[k].T_world_obj, surface[handle_mask(surface)])
+            out[k] = replace(instances[k], handle_visible=handle_visible(handle, cloud.points))
+        return out
 
     def _render_views(
         self,

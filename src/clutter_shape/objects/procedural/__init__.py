@@ -1,11 +1,11 @@
 """Procedural objects: one parametric generator per category, in the canonical frame.
 
-Every generator returns a watertight solid (metres) with z up / along the symmetry
-axis and x along the longest horizontal extent (towards the handle of a mug); this
-module centres it on its bounding box, refines long edges so the per-vertex UVs follow
-the surface, and adds a texture drawn from one category-blind distribution. Concave
-categories (mug, bowl, cup) also return convex collision pieces built from their known
-structure, so no V-HACD run is needed.
+Every generator returns a watertight solid (metres) near its canonical frame (z up or
+along the symmetry axis); this module puts it in the frame its surface defines (frames
+version 2, :mod:`clutter_shape.objects.canonical`), centred on its bounding box, refines
+long edges so the per-vertex UVs follow the surface, and adds a texture drawn from one
+category-blind distribution. Concave categories (mug, bowl, cup) also return convex
+collision pieces built from their known structure, so no V-HACD run is needed.
 
 Parameter ranges are data (``ranges.json``), with train and held-out intervals; see
 :mod:`clutter_shape.objects.procedural.ranges`.
@@ -17,10 +17,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+import trimesh
 from manifold3d import Manifold
 from PIL import Image
 
 from clutter_shape.errors import ClutterShapeError
+from clutter_shape.geometry.transforms import transform_points
+from clutter_shape.objects.canonical import canonical_transform
 from clutter_shape.objects.categories import CATEGORY_NAMES
 from clutter_shape.objects.procedural.bottles import make_bottle, make_can, make_marker
 from clutter_shape.objects.procedural.boxes import make_box
@@ -153,7 +156,11 @@ def generate(category: str, params: dict[str, float], seed: int) -> ProceduralMe
     centre = 0.5 * (vertices.min(axis=0) + vertices.max(axis=0))
     vertices = vertices - centre
     vertices, faces, uv = cylindrical_uv(vertices, faces, axis=uv_axis)
+    # The generators build each solid near its frame; the surface itself fixes it (frames
+    # version 2), with the same code that places a YCB scan.
+    to_canon = canonical_transform(trimesh.Trimesh(vertices, faces, process=False), category)
+    vertices = transform_points(to_canon, vertices)
     if pieces is not None:
-        pieces = [np.asarray(piece, dtype=np.float64) - centre for piece in pieces]
+        pieces = [transform_points(to_canon, np.asarray(piece, dtype=np.float64) - centre) for piece in pieces]
     texture = make_texture(np.random.default_rng([int(seed), 0]))
     return ProceduralMesh(vertices=vertices, faces=faces, uv=uv, texture=texture, pieces=pieces)

@@ -9,11 +9,9 @@ bottles put a trigger-sprayer head (hulls of a shroud, nozzle and trigger) on su
 from __future__ import annotations
 
 import numpy as np
-import trimesh
 from manifold3d import CrossSection, Manifold
 
-from clutter_shape.objects.canonical import canonical_transform
-from clutter_shape.objects.procedural.geometry import box, difference, hull, revolve, superellipse, to_arrays, union
+from clutter_shape.objects.procedural.geometry import box, difference, hull, revolve, superellipse, union
 
 
 def make_can(p: dict[str, float], rng: np.random.Generator) -> tuple[Manifold, None]:
@@ -172,16 +170,7 @@ def _sprayer(p: dict[str, float]) -> Manifold:
     )
     turn = 90.0 if round(p["nozzle_axis"]) == 1 else 0.0
     head = union(head, trigger).rotate((0.0, 0.0, 180.0 + turn)).translate((-offset, 0.0, 0.0))
-    solid = union(body, neck, head)
-    return solid.rotate((0.0, 0.0, _footprint_angle(solid)))
-
-
-def _footprint_angle(solid: Manifold) -> float:
-    """Degrees about z that put the solid's footprint long side along x and its reach
-    towards +x (``canonical_transform``'s footprint rule)."""
-    vertices, faces = to_arrays(solid)
-    rotation = canonical_transform(trimesh.Trimesh(vertices, faces, process=False))[:3, :3]
-    return float(np.degrees(np.arctan2(rotation[1, 0], rotation[0, 0])))
+    return union(body, neck, head)
 
 
 def make_bottle(p: dict[str, float], rng: np.random.Generator) -> tuple[Manifold, None]:
