@@ -77,9 +77,17 @@ def main() -> None:
     parser.add_argument("--final", choices=("adam", "icp", "both"))
     parser.add_argument("--icp-prior", type=float)
     parser.add_argument("--icp-iterations", type=int)
+    parser.add_argument("--table", type=float, nargs=2, metavar=("SEARCH", "ICP"), help="weights of the table term")
+    parser.add_argument("--table-margin", type=float, help="metres a sample may sink below the table for free")
+    parser.add_argument("--candidates", type=int, help="hypotheses refined on every point and ranked again")
+    parser.add_argument("--rerank-agreement", type=float, help="weight of the network's agreement in the re-ranking")
+    parser.add_argument("--rerank-iterations", type=int, help="ICP rounds per re-ranked candidate")
+    parser.add_argument("--rerank-points", type=int, help="observed points per re-ranked candidate")
+    parser.add_argument("--distinct", type=float, help="degrees between re-ranked candidates")
     parser.add_argument("--start-spacing", type=float, help="degrees within which a start repeats another")
     parser.add_argument("--no-network-turns", action="store_true")
     parser.add_argument("--no-revolution-starts", action="store_true")
+    parser.add_argument("--no-roll-starts", action="store_true")
     args = parser.parse_args()
 
     config = PoseEstimateConfig(network=not args.no_network)
@@ -91,9 +99,26 @@ def main() -> None:
         config = replace(config, joint_fit=replace(config.joint_fit, steps=args.final_steps))
     if args.free_space is not None:
         config = replace(config, free_space=replace(config.free_space, weight=args.free_space))
+    if args.table is not None:
+        config = replace(config, table=replace(config.table, weight=args.table[0], icp_weight=args.table[1]))
+    if args.table_margin is not None:
+        config = replace(config, table=replace(config.table, margin=args.table_margin))
+    rerank = {
+        "candidates": args.candidates,
+        "distinct": args.distinct,
+        "agreement": args.rerank_agreement,
+        "iterations": args.rerank_iterations,
+        "points": args.rerank_points,
+    }
+    config = replace(config, rerank=replace(config.rerank, **{k: v for k, v in rerank.items() if v is not None}))
     if args.start_spacing is not None:
         config = replace(config, start_spacing=args.start_spacing)
-    config = replace(config, network_turns=not args.no_network_turns, revolution_starts=not args.no_revolution_starts)
+    config = replace(
+        config,
+        network_turns=not args.no_network_turns,
+        revolution_starts=not args.no_revolution_starts,
+        roll_starts=not args.no_roll_starts,
+    )
     if args.final is not None:
         config = replace(config, final=args.final)
     icp = {"scale_prior": args.icp_prior, "iterations": args.icp_iterations}

@@ -8,7 +8,9 @@ from typing import Literal
 from clutter_shape.config_json import JsonSettings
 from clutter_shape.pose.icp import IcpConfig
 from clutter_shape.pose.joint_fit import JointFitConfig
+from clutter_shape.pose.rerank import RerankConfig
 from clutter_shape.pose.rigid_fit import RansacConfig
+from clutter_shape.pose.support import TableConfig
 from clutter_shape.pose.views import FreeSpaceConfig
 
 
@@ -81,6 +83,9 @@ class PoseEstimateConfig:
     revolution_starts: bool = True
     """Start cans, cups, bowls, mugs and bottles also about the axis of revolution that their
     points' normals meet, every 45 degrees."""
+    roll_starts: bool = True
+    """Start bananas also rolled about their chord (the points' longest direction), every 30
+    degrees."""
     search: JointFitConfig = field(
         default_factory=lambda: JointFitConfig(steps=15, learning_rate=0.03, scale_prior=0.1, points=64)
     )
@@ -88,6 +93,11 @@ class PoseEstimateConfig:
     free_space: FreeSpaceConfig = field(default_factory=FreeSpaceConfig)
     """Every fitted hypothesis drawn into the scene's depth images (``pose.views``): surface
     in front of the measured depth adds to its score (when the source observes the views)."""
+    rerank: RerankConfig = field(default_factory=RerankConfig)
+    """The search's best few hypotheses refined on every point and ranked again (``pose.rerank``)."""
+    table: TableConfig = field(default_factory=TableConfig)
+    """Surface below the table top (world z = 0) costs every hypothesis and pulls the final
+    ICP back up (``pose.support``)."""
     joint_fit: JointFitConfig = field(default_factory=JointFitConfig)
     """The final fit of the winner with the shape stage's alpha (``shape.estimate``), by Adam
     on sampled points (``final`` adam or both)."""

@@ -4,6 +4,7 @@ category alone (no scene_objects.json, no masks), batched over a scene's segment
 from __future__ import annotations
 
 import copy
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +21,9 @@ from clutter_shape.pose.joint_fit import CM, JointFitConfig, fit_pose_and_scale,
 from clutter_shape.pose.losses import symmetric_targets
 from clutter_shape.pose.model_io import load_pose_model
 from clutter_shape.pose.network import CanonicalCoordNet
+from clutter_shape.pose.rerank import best_distinct, explained_cost, flipped, turns_of
 from clutter_shape.pose.rigid_fit import RansacConfig, ransac_rigid
+from clutter_shape.pose.support import below_table_cost
 from clutter_shape.pose.views import DepthView, free_space_cost
 from clutter_shape.shape.config import EstimateConfig
 from clutter_shape.shape.model_io import load_shape_model
@@ -121,7 +124,16 @@ class EstimatedPose:
             base, normals = template_samples(vertices, self.bank.faces[key].numpy(), config.samples, config.seed)
             tied = get_category(self.bank.category_of(key)).symmetric
             pose, alpha = refine_pose_and_scale(
-                segment.points, base, normals, poses[k], out_scale[k], config, self.scale_range, tied, first.scale_free
+                segment.points,
+                base,
+                normals,
+                poses[k],
+                out_scale[k],
+                config,
+                self.scale_range,
+                tied,
+                first.scale_free,
+                self.config.table,
             )
             out_poses.append(pose)
             out_scale[k] = alpha
@@ -177,32 +189,100 @@ class EstimatedPose:
                 if self.config.network_turns:
                     extra = np.concatenate([extra, start[:3, :3] @ SIGNED_PERMUTATIONS[1:]])
             revolution = self.config.revolution_starts and get_category(segment.category).frame in REVOLVED
+            roll = self.config.roll_starts and get_category(segment.category).frame == "banana"
             rotations = rotation_hypotheses(
-                segment.points, instance_group(segment.category), extra, self.config.start_spacing, revolution
+                segment.points, instance_group(segment.category), extra, self.config.start_spacing, revolution, roll
             )
             centre = segment.points.mean(axis=0)
             for h, rotation in enumerate(rotations):
                 translation = start[:3, 3] if (start is not None and h == 0) else centre
                 starts.append((row, make_transform(rotation, translation)))
         fitted, alpha, score = search(self.bank, chosen, starts, self.config.search, self.scale_range, self.config.seed)
-        free = self.config.free_space
-        if self.views and free.weight > 0:
+        free, table = self.config.free_space, self.config.table
+        if (self.views and free.weight > 0) or table.weight > 0:
             keys = [chosen[row].category for row, _ in starts]
-            score = score + free.weight * free_space_cost(
-                self.views, hypothesis_surfaces(self.bank, keys, np.stack(fitted), alpha, free.samples), free
-            )
+            surfaces = hypothesis_surfaces(self.bank, keys, np.stack(fitted), alpha, free.samples)
+            if self.views and free.weight > 0:
+                score = score + free.weight * free_space_cost(self.views, surfaces, free)
+            if table.weight > 0:
+                score = score + table.weight * below_table_cost(surfaces, table)
         if self.config.network and self.config.agreement > 0:
             rows = np.array([row for row, _ in starts])
             score = score + self.config.agreement * disagreement(
                 np.stack(fitted), observed[rows], coords[rows], [chosen[r].category for r in rows]
             )
-        best: dict[int, int] = {}
-        for i, (row, _) in enumerate(starts):
-            if row not in best or score[i] < score[best[row]]:
-                best[row] = i
+        rows_of = np.array([row for row, _ in starts])
         for row, k in enumerate(usable):
-            out[k] = fitted[best[row]]
+            mine = np.flatnonzero(rows_of == row)
+            coordinates = (
+                (observed[row], coords[row]) if self.config.network and self.config.rerank.agreement > 0 else None
+            )
+            out[k] = self._rerank(chosen[row], [fitted[i] for i in mine], alpha[mine], score[mine], coordinates)
         return out
+
+    def _rerank(
+        self,
+        segment: Segment,
+        fitted: list[np.ndarray],
+        alpha: np.ndarray,
+        score: np.ndarray,
+        coordinates: tuple[np.ndarray, np.ndarray] | None,
+    ) -> np.ndarray:
+        """The pose of one segment from its fitted hypotheses and their search scores: the
+        best, or with ``config.rerank`` the best few refined on every point and ranked again
+        (``pose.rerank``), the network's ``coordinates`` (the points it saw, its canonical
+        coordinates) weighed in as in the search."""
+        config = self.config.rerank
+        if config.candidates == 1:
+            return fitted[int(np.argmin(score))]
+        poses, scales, score = np.stack(fitted), np.asarray(alpha), np.asarray(score)
+        if config.flips:  # the winner's turns rank after every search hypothesis, before none of them
+            winner = int(np.argmin(score))
+            turned, turned_alpha = flipped(
+                poses[winner], scales[winner], turns_of(get_category(segment.category).frame)
+            )
+            poses, scales = np.concatenate([poses, turned]), np.concatenate([scales, turned_alpha])
+        group = instance_group(segment.category)
+        picks = best_distinct(poses[: len(score), :3, :3], score, group, config.candidates, config.distinct)
+        for i in range(len(score), len(poses)):  # each turn, unless it repeats a pick
+            others = poses[picks, :3, :3]
+            if group.rotation_error(others, np.broadcast_to(poses[i, :3, :3], others.shape)).min() > config.distinct:
+                picks.append(i)
+        base, normals = self._template_samples(segment.category)
+        tied = get_category(segment.category).symmetric
+        icp = replace(self.config.icp, iterations=config.iterations, max_points=config.points)
+        observed = segment.points
+        if len(observed) > icp.max_points:
+            pick = np.random.default_rng(self.config.seed).choice(len(observed), icp.max_points, replace=False)
+            observed = observed[pick]
+        free, table = self.config.free_space, self.config.table
+        best, best_cost = poses[picks[0]], np.inf
+        for i in picks:
+            pose, scale = refine_pose_and_scale(
+                segment.points, base, normals, poses[i], scales[i], icp, self.scale_range, tied, True, table
+            )
+            placed = (base * scale) @ pose[:3, :3].T + pose[:3, 3]
+            cost = (
+                explained_cost(observed, placed, config.cap) + table.weight * below_table_cost(placed[None], table)[0]
+            )
+            if self.views and free.weight > 0:
+                cost += free.weight * free_space_cost(self.views, placed[None, : free.samples], free)[0]
+            if coordinates is not None:
+                seen, predicted = coordinates
+                cost += config.agreement * disagreement(pose[None], seen[None], predicted[None], [segment.category])[0]
+            if cost < best_cost:
+                best, best_cost = pose, cost
+        return best
+
+    def _template_samples(self, key: str) -> tuple[np.ndarray, np.ndarray]:
+        """The ICP's samples and normals of template ``key`` undeformed (alpha 1, eps 0), cached."""
+        cache: dict[str, tuple[np.ndarray, np.ndarray]] = self.__dict__.setdefault("_samples", {})
+        if key not in cache:
+            icp = self.config.icp
+            cache[key] = template_samples(
+                self.bank.vertices[key].numpy(), self.bank.faces[key].numpy(), icp.samples, icp.seed
+            )
+        return cache[key]
 
 
 def disagreement(

@@ -21,6 +21,9 @@ from clutter_shape.objects.symmetry import SIGNED_PERMUTATIONS, SymmetryGroup
 REVOLUTION_TURNS = 8
 """Starts about an axis of revolution: every 45 degrees, inside the fit's 15-20 degree basin
 from the nearest."""
+ROLL_TURNS = 12
+"""Starts about a banana's chord: every 30 degrees, since the fit's basin about that axis
+is narrower (the cross-section is nearly round; only the bend turns it)."""
 
 
 def principal_axes(points: np.ndarray) -> np.ndarray:
@@ -50,17 +53,33 @@ def about_revolution_axis(points: np.ndarray, turns: int = REVOLUTION_TURNS) -> 
     """(2 turns, 3, 3) rotations with canonical z along the axis of revolution that the
     points' estimated normals meet (``geometry.revolution``; a partial view of a can, a cup
     or a mug's body is enough), either way, turned about it in ``turns`` even steps."""
-    normals = estimated_normals(points)
-    axis, _ = axis_of_revolution(points, normals)
+    axis, _ = axis_of_revolution(points, estimated_normals(points))
+    return turns_about(axis, 2, turns)
+
+
+def about_long_axis(points: np.ndarray, turns: int = ROLL_TURNS) -> np.ndarray:
+    """(2 turns, 3, 3) rotations with canonical x along the points' longest principal
+    direction (a banana's chord), either way, rolled about it in ``turns`` even steps: the
+    roll that puts the bend's convex side on y is what a partial banana leaves open."""
+    return turns_about(principal_axes(points)[:, 0], 0, turns)
+
+
+def turns_about(axis: np.ndarray, column: int, turns: int) -> np.ndarray:
+    """(2 turns, 3, 3) proper rotations whose canonical axis ``column`` (0 x, 2 z) lies along
+    ``axis`` (3,), either way, turned about it in ``turns`` even steps."""
+    axis = axis / np.linalg.norm(axis)
     helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     out = []
-    for z in (axis, -axis):
-        x0 = helper - (helper @ z) * z
-        x0 /= np.linalg.norm(x0)
-        y0 = np.cross(z, x0)
+    for along in (axis, -axis):
+        first = helper - (helper @ along) * along
+        first /= np.linalg.norm(first)
+        second = np.cross(along, first)
         for angle in np.arange(turns) * 2 * np.pi / turns:
-            x = np.cos(angle) * x0 + np.sin(angle) * y0
-            out.append(np.stack([x, np.cross(z, x), z], axis=1))
+            u = np.cos(angle) * first + np.sin(angle) * second
+            if column == 2:  # z along the axis, x = u
+                out.append(np.stack([u, np.cross(along, u), along], axis=1))
+            else:  # x along the axis, y = u
+                out.append(np.stack([along, u, np.cross(along, u)], axis=1))
     return np.stack(out)
 
 
@@ -70,15 +89,19 @@ def rotation_hypotheses(
     extra: np.ndarray | None = None,
     tolerance: float = 1.0,
     revolution: bool = False,
+    roll: bool = False,
 ) -> np.ndarray:
     """(H, 3, 3) starting rotations of an instance's observed ``points`` (n, 3), ``extra``
     (m, 3, 3) first, without two that the ``group`` makes the same (within ``tolerance``
-    degrees); with ``revolution``, also about the points' axis of revolution."""
+    degrees); with ``revolution``, also about the points' axis of revolution, with ``roll``
+    about their longest principal direction."""
     candidates = [] if extra is None else list(extra)
     candidates += list(principal_axes(points) @ SIGNED_PERMUTATIONS)
     candidates += list(upright(points))
     if revolution and len(points) >= 12:
         candidates += list(about_revolution_axis(points))
+    if roll and len(points) >= 3:
+        candidates += list(about_long_axis(points))
     kept: list[np.ndarray] = []
     for rotation in candidates:
         if (

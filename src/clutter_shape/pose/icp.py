@@ -16,6 +16,10 @@ factor eps held), and
    near the shape stage's regression (what the views do not show stays as regressed), tied
    across x and y for the round categories and clipped to the trained range.
 
+3. with a ``TableConfig``, every template sample that the pose sinks below the table (world
+   z = 0) is one more pair, with its foot on the table plane (``pose.support``): the object is
+   lifted, or shortened where the views saw only its top.
+
 Pairs are found in the template's unstretched frame (q / alpha against b), so one k-d tree per
 instance serves every iteration.
 """
@@ -30,6 +34,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from clutter_shape.geometry.transforms import make_transform
+from clutter_shape.pose.support import TableConfig, table_pairs
 
 
 @dataclass(frozen=True)
@@ -80,13 +85,14 @@ def refine_pose_and_scale(
     scale_range: tuple[float, float],
     tied: bool,
     scale_free: bool = True,
+    table: TableConfig | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The refined T_world_obj (4, 4) and alpha (3,) of one instance.
 
     observed : (n, 3) world points of the segment; base, normals : (s, 3) samples of the
     template deformed by its eps alone (alpha 1) and their normals, canonical frame; pose :
     (4, 4) start; alpha : (3,) start (and the prior's centre); ``tied`` keeps alpha_x =
-    alpha_y; without ``scale_free`` alpha stays.
+    alpha_y; without ``scale_free`` alpha stays; ``table`` adds the table's pairs.
     """
     observed = np.asarray(observed, dtype=np.float64)
     if len(observed) > config.max_points:
@@ -100,37 +106,73 @@ def refine_pose_and_scale(
     for _ in range(config.iterations):
         q = (observed - translation) @ rotation  # R^T (p - t)
         _, nearest = tree.query(q / alpha)
-        b, nb = base[nearest], normals[nearest]
-        n = nb / alpha
-        n /= np.linalg.norm(n, axis=1, keepdims=True)
-        s = b * alpha
-        residual = np.einsum("ij,ij->i", q - s, n)
-        gap = np.linalg.norm(q - s, axis=1)
+        b = base[nearest]
+        n = stretched_normals(normals[nearest], alpha)
+        residual = np.einsum("ij,ij->i", q - b * alpha, n)
+        gap = np.linalg.norm(q - b * alpha, axis=1)
         weight = np.where(gap <= config.max_distance, 1.0 / (1.0 + (residual / config.robust) ** 2) ** 2, 0.0)
         if weight.sum() < 6:
             break
         # Pose: q' = exp(-[w]) q - v, residual r - w . (q x n) - v . n.
-        jacobian = np.concatenate([np.cross(q, n), n], axis=1)
-        lhs = (jacobian * weight[:, None]).T @ jacobian + config.damping * np.eye(6)
-        step = np.linalg.solve(lhs, (jacobian * weight[:, None]).T @ residual)
+        qt, bt, nt, wt = with_table(q, b, n, weight, base, alpha, rotation, translation, table)
+        residual = np.einsum("ij,ij->i", qt - bt * alpha, nt)
+        jacobian = np.concatenate([np.cross(qt, nt), nt], axis=1)
+        lhs = (jacobian * wt[:, None]).T @ jacobian + config.damping * np.eye(6)
+        step = np.linalg.solve(lhs, (jacobian * wt[:, None]).T @ residual)
         rotation = rotation @ Rotation.from_rotvec(step[:3]).as_matrix()
         translation = translation + rotation @ step[3:]
         if not scale_free:
             continue
         # Scale: residual n . q - sum_j n_j b_j alpha_j, pose held.
         q = (observed - translation) @ rotation
-        design = n * b  # (m, 3): d residual / d alpha_j = -n_j b_j
-        target = np.einsum("ij,ij->i", n, q)
+        qt, bt, nt, wt = with_table(q, b, n, weight, base, alpha, rotation, translation, table)
+        design = nt * bt  # (m, 3): d residual / d alpha_j = -n_j b_j
+        target = np.einsum("ij,ij->i", nt, qt)
         if tied:
             design = np.stack([design[:, 0] + design[:, 1], design[:, 2]], axis=1)
             start = alpha0[[0, 2]]
         else:
             start = alpha0
         prior = config.scale_prior * weight.sum() * np.eye(len(start))
-        lhs = (design * weight[:, None]).T @ design + prior
-        rhs = (design * weight[:, None]).T @ target + prior @ start
+        lhs = (design * wt[:, None]).T @ design + prior
+        rhs = (design * wt[:, None]).T @ target + prior @ start
         solved = np.clip(np.linalg.solve(lhs, rhs), low, high)
         alpha = np.array([solved[0], solved[0], solved[1]]) if tied else solved
     u, _, vt = np.linalg.svd(rotation)  # back onto SO(3) exactly
     rotation = u @ vt
     return make_transform(rotation, translation), alpha
+
+
+def stretched_normals(normals: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+    """Template normals (m, 3) carried onto the template stretched by alpha (3,), unit length."""
+    n = normals / alpha
+    return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+
+def with_table(
+    q: np.ndarray,
+    b: np.ndarray,
+    n: np.ndarray,
+    weight: np.ndarray,
+    base: np.ndarray,
+    alpha: np.ndarray,
+    rotation: np.ndarray,
+    translation: np.ndarray,
+    table: TableConfig | None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The ICP's pairs (points q, unstretched partners b, normals n, weights; canonical frame)
+    with the table's appended: each template sample that the pose sinks below the table,
+    paired with its foot on the table plane (``pose.support.table_pairs``) at
+    ``table.icp_weight``."""
+    if table is None or table.icp_weight == 0:
+        return q, b, n, weight
+    sunk, feet, up = table_pairs(base * alpha, rotation, translation, table.margin)
+    count = len(feet)
+    if count == 0:
+        return q, b, n, weight
+    return (
+        np.concatenate([q, feet]),
+        np.concatenate([b, base[sunk]]),
+        np.concatenate([n, np.broadcast_to(up, (count, 3))]),
+        np.concatenate([weight, np.full(count, table.icp_weight)]),
+    )
