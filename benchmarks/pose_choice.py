@@ -4,6 +4,8 @@ the share of instances within each pose threshold, per category, and the time pe
     python benchmarks/pose_choice.py data/val [--scenes 20] [--model FILE] [--agreement 3]
         [--search-points 64] [--search-steps 15] [--final-steps 30] [--no-network]
         [--free-space 1.0] [--final icp|adam|both] [--icp-prior 1e-4] [--icp-iterations 10]
+        [--table 1 1] [--table-margin 0.003] [--no-roll-starts] [--candidates 3] [--distinct 10]
+        [--rerank-agreement 1] [--rerank-iterations 5] [--rerank-points 500] [--no-turns]
     python benchmarks/pose_choice.py data/val --perturb 15 2   # the fit alone, from true poses turned and shifted
 
 Each scene's instances come from its ground-truth masks and are estimated as `estimate
@@ -18,6 +20,7 @@ validation splits only: the defaults were chosen this way (docs/pose.md).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -81,6 +84,8 @@ def main() -> None:
     parser.add_argument("--table-margin", type=float, help="metres a sample may sink below the table for free")
     parser.add_argument("--candidates", type=int, help="hypotheses refined on every point and ranked again")
     parser.add_argument("--rerank-agreement", type=float, help="weight of the network's agreement in the re-ranking")
+    parser.add_argument("--views", type=int, nargs="+", help="keep only these views of each scene (0 overhead)")
+    parser.add_argument("--no-turns", action="store_true", help="re-rank the search's hypotheses alone")
     parser.add_argument("--rerank-iterations", type=int, help="ICP rounds per re-ranked candidate")
     parser.add_argument("--rerank-points", type=int, help="observed points per re-ranked candidate")
     parser.add_argument("--distinct", type=float, help="degrees between re-ranked candidates")
@@ -109,6 +114,7 @@ def main() -> None:
         "agreement": args.rerank_agreement,
         "iterations": args.rerank_iterations,
         "points": args.rerank_points,
+        "flips": False if args.no_turns else None,
     }
     config = replace(config, rerank=replace(config.rerank, **{k: v for k, v in rerank.items() if v is not None}))
     if args.start_spacing is not None:
@@ -128,6 +134,8 @@ def main() -> None:
     rows, seconds = [], 0.0
     for scene_dir in scene_dirs(args.split)[: args.scenes]:
         scene = load_scene(scene_dir)
+        if args.views is not None:
+            scene = dataclasses.replace(scene, views=[scene.views[i] for i in args.views])
         truth = fuse_scene(scene, with_labels=True)
         segments = segments_of(segmentation_from_truth(truth, {o.inst_id: o.category for o in scene.objects}))
         known = KnownPose(scene, truth)
@@ -141,9 +149,14 @@ def main() -> None:
             true_pose = known.pose(segments[k])
             true = next(o for o in scene.objects if o.T_world_obj is true_pose)
             errors = instance_pose_error(obj.T_world_obj, obj.extent, true)
-            rows.append({"category": obj.category, **errors})
+            centre = float(np.linalg.norm(obj.T_world_obj[:3, 3] - true_pose[:3, 3]))
+            rows.append({"category": obj.category, "centre_m": centre, **errors})
     met = [hits(r) for r in rows]
-    print(f"{args.split}: {len(rows)} instances, {1000 * seconds / max(len(rows), 1):.1f} ms per object (estimation)")
+    near = 100 * np.mean([r["centre_m"] < 0.03 for r in rows])
+    print(
+        f"{args.split}: {len(rows)} instances, {1000 * seconds / max(len(rows), 1):.1f} ms per object (estimation), "
+        f"{near:.1f}% of the centres within 3 cm"
+    )
     print("| category | n | " + " | ".join(METRICS) + " | median deg | median mm |")
     print("|---" * (len(METRICS) + 5) + "|")
     names = sorted({r["category"] for r in rows})

@@ -59,14 +59,14 @@ class RerankConfig:
     group does not already forgive)."""
     agreement: float = 1.0
     """Weight of the refined pose's disagreement with the network's coordinates (cm^2, as in
-    the search's score). On the 20 validation scenes (ground-truth segments) 0, 0.3, 1 and
-    3 put 83.5, 90.7, 90.7 and 90.1% within 10 deg 5 cm (docs/pose.md)."""
+    the search's score), lower than the search's: the network is least sure of the flips and
+    turns this step settles, yet without it a box's wrong face fits as well by stretching
+    (chosen on validation, docs/pose.md)."""
     iterations: int = 5
     """ICP rounds per candidate (the final fit, ``pose.icp``, runs again on the winner)."""
     points: int = 500
-    """At most this many observed points per candidate's ICP and cost. On validation, 5
-    rounds on 500 points put 91.2% within 10 deg 5 cm at 141 ms an object, 10 on 1500
-    90.7% at 270 ms."""
+    """At most this many observed points per candidate's ICP and cost: enough to rank (5
+    rounds on 500 points did as well on validation as 10 on 1500, at half the time)."""
 
     def __post_init__(self) -> None:
         if self.candidates < 1 or self.distinct < 0 or self.cap <= 0 or self.agreement < 0:
