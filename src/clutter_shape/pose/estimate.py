@@ -92,6 +92,8 @@ class EstimatedPose:
             shape, fitting = load_shape_model(None, device), EstimateConfig().refine
             bank, scale_range = shape.bank(fitting.samples, fitting.seed), shape.config.scale_range
         self.bank, self.scale_range = bank, scale_range
+        self._samples: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        """The re-ranking's samples of each undeformed template (shared by ``observing`` copies)."""
 
     def observing(self, views: list[DepthView]) -> EstimatedPose:
         """This source for one scene: the same models, its hypotheses checked against ``views``
@@ -164,8 +166,9 @@ class EstimatedPose:
 
     def poses(self, segments: list[Segment]) -> list[np.ndarray | None]:
         """T_world_obj of each segment (None below ``config.min_points`` observed points):
-        the fit from all its starting rotations that scores best, the fit's own score plus
-        ``config.agreement`` times its disagreement with the network's coordinates."""
+        every starting rotation fitted and scored (the fit's own score, ``config.agreement``
+        times its disagreement with the network's coordinates, the free space of every view
+        and the table), then the best few re-ranked on every point (``config.rerank``)."""
         usable = [k for k, s in enumerate(segments) if len(s.points) >= max(self.config.min_points, 3)]
         out: list[np.ndarray | None] = [None] * len(segments)
         if not usable:
@@ -236,7 +239,7 @@ class EstimatedPose:
         if config.candidates == 1:
             return fitted[int(np.argmin(score))]
         poses, scales, score = np.stack(fitted), np.asarray(alpha), np.asarray(score)
-        if config.flips:  # the winner's turns rank after every search hypothesis, before none of them
+        if config.flips:  # the winner's turns join the picks, unless one of them repeats a pick
             winner = int(np.argmin(score))
             turned, turned_alpha = flipped(
                 poses[winner], scales[winner], turns_of(get_category(segment.category).frame)
@@ -276,7 +279,7 @@ class EstimatedPose:
 
     def _template_samples(self, key: str) -> tuple[np.ndarray, np.ndarray]:
         """The ICP's samples and normals of template ``key`` undeformed (alpha 1, eps 0), cached."""
-        cache: dict[str, tuple[np.ndarray, np.ndarray]] = self.__dict__.setdefault("_samples", {})
+        cache = self._samples
         if key not in cache:
             icp = self.config.icp
             cache[key] = template_samples(
