@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 from clutter_shape.geometry.transforms import make_transform
 from clutter_shape.objects.symmetry import group_of_kind
 from clutter_shape.pose.icp import IcpConfig, refine_pose_and_scale, template_samples
-from clutter_shape.pose.rerank import RerankConfig, best_distinct, explained_cost, flipped, turns_of
+from clutter_shape.pose.rerank import RerankConfig, explained_cost, flipped, turns_of
 from clutter_shape.pose.support import TableConfig, below_table_cost, table_pairs
 
 
@@ -73,15 +73,18 @@ def test_the_table_shortens_a_can_seen_from_above_instead_of_sinking_it():
     assert abs(alpha[2] - truth_alpha[2]) < 0.05 and abs(pose[2, 3] - truth[2, 3]) < 0.004
 
 
-def test_best_distinct_keeps_the_best_of_each_basin():
+def test_distinct_rotations_keep_the_best_of_each_basin():
     """Scores 3, 1, 2, 0 for rotations at 0, 5, 40 and 42 degrees about z (group none): with 10
     degrees apart, the 42 (best), then the 5 (the 40 repeats the 42, the 0 the 5)."""
     rotations = np.stack([turned("z", a) for a in (0, 5, 40, 42)])
-    picks = best_distinct(rotations, np.array([3.0, 1.0, 2.0, 0.0]), group_of_kind("none"), 3, 10.0)
-    assert picks == [3, 1]
-    assert best_distinct(rotations, np.array([3.0, 1.0, 2.0, 0.0]), group_of_kind("none"), 1, 10.0) == [3]
+    best_first = np.argsort([3.0, 1.0, 2.0, 0.0], kind="stable")
+    none = group_of_kind("none")
+    assert none.distinct(rotations, 10.0, best_first, 3) == [3, 1]
+    assert none.distinct(rotations, 10.0, best_first, 1) == [3]
     # every turn about z is one rotation for an axial object
-    assert best_distinct(rotations, np.arange(4.0), group_of_kind("axial"), 3, 10.0) == [0]
+    assert group_of_kind("axial").distinct(rotations, 10.0, limit=3) == [0]
+    # in the given order after those kept: the 40 repeats the kept 42, the 5 the 0 just kept
+    assert none.distinct(rotations, 10.0, [2, 0, 1], kept=[3]) == [3, 0]
 
 
 def test_turned_winners_carry_their_sizes_and_a_mug_is_also_turned_about_z():

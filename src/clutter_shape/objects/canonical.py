@@ -54,9 +54,9 @@ TIP_ITERATIONS = 3
 CENTRE_SLICES = 12
 """Slices across a banana's chord whose centroids trace its centre line."""
 END_SLICE = 0.15
+"""Share of the length at each end whose width tells a narrow end from a wide one."""
 BOTTOM_SLICE = 0.04
 """Share of a mug's height at its bottom, below any handle, whose middle is its axis."""
-"""Share of the length at each end whose width tells a narrow end from a wide one."""
 
 
 class _Surface:

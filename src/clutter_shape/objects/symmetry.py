@@ -16,6 +16,7 @@ search, which need explicit candidates.
 from __future__ import annotations
 
 import itertools
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -98,6 +99,29 @@ class SymmetryGroup:
             return np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0)))
         relative = np.swapaxes(predicted, -1, -2) @ truth
         return rotation_angle(relative[..., None, :, :] @ self.elements).min(axis=-1)
+
+    def distinct(
+        self,
+        rotations: np.ndarray,
+        tolerance: float,
+        order: Iterable[int] | None = None,
+        limit: int | None = None,
+        kept: Iterable[int] = (),
+    ) -> list[int]:
+        """Indices of ``rotations`` (n, 3, 3) taken greedily in ``order`` (default: as given),
+        each kept when it is more than ``tolerance`` degrees (under this group) from every
+        index kept before it, ``kept`` first; at most ``limit`` indices in all. The starts of
+        the pose search and its re-ranked candidates are thinned by this one rule."""
+        chosen = list(kept)
+        for i in range(len(rotations)) if order is None else order:
+            if limit is not None and len(chosen) >= limit:
+                break
+            if chosen:
+                others = rotations[chosen]
+                if self.rotation_error(others, np.broadcast_to(rotations[i], others.shape)).min() <= tolerance:
+                    continue
+            chosen.append(int(i))
+        return chosen
 
     def box_iou(
         self, predicted: np.ndarray, predicted_extent: np.ndarray, truth: np.ndarray, true_extent: np.ndarray

@@ -21,7 +21,7 @@ from clutter_shape.pose.joint_fit import CM, JointFitConfig, fit_pose_and_scale,
 from clutter_shape.pose.losses import symmetric_targets
 from clutter_shape.pose.model_io import load_pose_model
 from clutter_shape.pose.network import CanonicalCoordNet
-from clutter_shape.pose.rerank import best_distinct, explained_cost, flipped, turns_of
+from clutter_shape.pose.rerank import explained_cost, flipped, turns_of
 from clutter_shape.pose.rigid_fit import RansacConfig, ransac_rigid
 from clutter_shape.pose.support import below_table_cost
 from clutter_shape.pose.views import DepthView, free_space_cost
@@ -246,23 +246,23 @@ class EstimatedPose:
             )
             poses, scales = np.concatenate([poses, turned]), np.concatenate([scales, turned_alpha])
         group = instance_group(segment.category)
-        picks = best_distinct(poses[: len(score), :3, :3], score, group, config.candidates, config.distinct)
-        for i in range(len(score), len(poses)):  # each turn, unless it repeats a pick
-            others = poses[picks, :3, :3]
-            if group.rotation_error(others, np.broadcast_to(poses[i, :3, :3], others.shape)).min() > config.distinct:
-                picks.append(i)
+        rotations = poses[:, :3, :3]
+        best_first = np.argsort(score, kind="stable")
+        picks = group.distinct(rotations[: len(score)], config.distinct, best_first, config.candidates)
+        # each of the winner's turns too, unless it repeats a pick
+        picks = group.distinct(rotations, config.distinct, range(len(score), len(poses)), kept=picks)
         base, normals = self._template_samples(segment.category)
         tied = get_category(segment.category).symmetric
         icp = replace(self.config.icp, iterations=config.iterations, max_points=config.points)
-        observed = segment.points
+        observed = segment.points  # the subset the ICP would draw, drawn once for every candidate
         if len(observed) > icp.max_points:
-            pick = np.random.default_rng(self.config.seed).choice(len(observed), icp.max_points, replace=False)
+            pick = np.random.default_rng(icp.seed).choice(len(observed), icp.max_points, replace=False)
             observed = observed[pick]
         free, table = self.config.free_space, self.config.table
         best, best_cost = poses[picks[0]], np.inf
         for i in picks:
             pose, scale = refine_pose_and_scale(
-                segment.points, base, normals, poses[i], scales[i], icp, self.scale_range, tied, True, table
+                observed, base, normals, poses[i], scales[i], icp, self.scale_range, tied, True, table
             )
             placed = (base * scale) @ pose[:3, :3].T + pose[:3, 3]
             cost = (

@@ -102,11 +102,5 @@ def rotation_hypotheses(
         candidates += list(about_revolution_axis(points))
     if roll and len(points) >= 3:
         candidates += list(about_long_axis(points))
-    kept: list[np.ndarray] = []
-    for rotation in candidates:
-        if (
-            not kept
-            or group.rotation_error(np.stack(kept), np.broadcast_to(rotation, (len(kept), 3, 3))).min() > tolerance
-        ):
-            kept.append(rotation)
-    return np.stack(kept)
+    stacked = np.stack(candidates)
+    return stacked[group.distinct(stacked, tolerance)]

@@ -20,7 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from clutter_shape.objects.symmetry import TURN_X, TURN_Y, TURN_Z, SymmetryGroup
+from clutter_shape.geometry.transforms import rotation_z
+from clutter_shape.objects.symmetry import TURN_X, TURN_Y, TURN_Z
 
 CM = 100.0
 
@@ -37,9 +38,7 @@ def turns_of(frame: str) -> np.ndarray:
     half turns, and for a mug every ``HANDLE_STEPS``-th of a turn about z."""
     if frame != "mug":
         return HALF_TURNS
-    angles = np.arange(1, HANDLE_STEPS) * 2 * np.pi / HANDLE_STEPS
-    cos, sin, zero, one = np.cos(angles), np.sin(angles), np.zeros_like(angles), np.ones_like(angles)
-    about_z = np.stack([cos, -sin, zero, sin, cos, zero, zero, zero, one], axis=1).reshape(-1, 3, 3)
+    about_z = np.stack([rotation_z(2 * np.pi * k / HANDLE_STEPS) for k in range(1, HANDLE_STEPS)])
     return np.concatenate([HALF_TURNS, about_z])
 
 
@@ -73,24 +72,6 @@ class RerankConfig:
             raise ValueError(f"re-ranking settings out of range: {self}")
         if self.iterations < 1 or self.points < 3:
             raise ValueError(f"re-ranking settings out of range: {self}")
-
-
-def best_distinct(
-    rotations: np.ndarray, scores: np.ndarray, group: SymmetryGroup, count: int, distinct: float
-) -> list[int]:
-    """Indices of up to ``count`` hypotheses, best ``scores`` (k,) first, whose rotations
-    (k, 3, 3) differ from every better kept one by more than ``distinct`` degrees under
-    ``group``."""
-    kept: list[int] = []
-    for i in np.argsort(scores, kind="stable"):
-        if len(kept) == count:
-            break
-        if kept:
-            others = rotations[kept]
-            if group.rotation_error(others, np.broadcast_to(rotations[i], others.shape)).min() <= distinct:
-                continue
-        kept.append(int(i))
-    return kept
 
 
 def explained_cost(observed: np.ndarray, surface: np.ndarray, cap: float) -> float:

@@ -10,6 +10,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from clutter_shape.bullet import pybullet as pb
+from clutter_shape.dataset.cloud import backproject_view
 from clutter_shape.dataset.records import InstanceGT, SceneRecord, ViewRecord
 from clutter_shape.geometry.camera import Camera
 from clutter_shape.geometry.pointcloud import FusionConfig, fuse_views
@@ -166,10 +167,7 @@ class Simulator:
         mugs = [k for k, inst in enumerate(instances) if inst.category == "mug"]
         if not mugs:
             return instances
-        parts = []
-        for view in views:
-            points, pixels = view.camera.backproject(view.depth)
-            parts.append((points, np.zeros((len(points), 3), np.uint8), np.full(len(pixels), -1, np.int32)))
+        parts = (backproject_view(view, with_labels=False) for view in views)  # type: ignore[arg-type]
         cloud, _ = fuse_views(parts, FusionConfig(workspace_size=self.config.workspace.size))
         out = list(instances)
         for k in mugs:
