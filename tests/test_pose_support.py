@@ -10,7 +10,13 @@ from scipy.spatial.transform import Rotation
 
 from clutter_shape.geometry.transforms import make_transform
 from clutter_shape.objects.symmetry import group_of_kind
-from clutter_shape.pose.icp import IcpConfig, refine_pose_and_scale, template_samples
+from clutter_shape.pose.icp import (
+    IcpConfig,
+    IcpProblem,
+    refine_pose_and_scale,
+    refine_poses_and_scales,
+    template_samples,
+)
 from clutter_shape.pose.rerank import RerankConfig, explained_cost, flipped, turns_of
 from clutter_shape.pose.support import TableConfig, below_table_cost, table_pairs
 
@@ -33,13 +39,19 @@ def test_table_pairs_put_each_sunken_sample_on_the_table_plane():
     (world z = 0) straight above or below it along the world's vertical."""
     rotation, translation = turned("xyz", [30, -20, 50]), np.array([0.1, 0.0, 0.01])
     samples = np.random.default_rng(0).uniform(-0.05, 0.05, (200, 3))
-    sunk, feet, up = table_pairs(samples, rotation, translation, 0.003)
+    sunk, height, up = table_pairs(samples[None], rotation[None], translation[None], 0.003)
+    sunk, up = sunk[0], up[0]
+    feet = samples[sunk] - height[0, sunk, None] * up
     world = samples @ rotation.T + translation
     assert np.array_equal(sunk, world[:, 2] < -0.003) and sunk.any()
     feet_world = feet @ rotation.T + translation
     assert np.allclose(feet_world[:, 2], 0.0, atol=1e-12)
     assert np.allclose(feet_world[:, :2], world[sunk, :2], atol=1e-12)
     assert np.allclose(up @ rotation.T, [0, 0, 1])
+    # Poses in a batch are each their own: the same samples under a pose high above the table.
+    lifted = translation + np.array([0.0, 0.0, 0.5])
+    both, _, _ = table_pairs(np.stack([samples] * 2), np.stack([rotation] * 2), np.stack([translation, lifted]), 0.003)
+    assert np.array_equal(both[0], sunk) and not both[1].any()
 
 
 def cylinder(radius: float, height: float, count: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -71,6 +83,38 @@ def test_the_table_shortens_a_can_seen_from_above_instead_of_sinking_it():
     assert lowest(plain, plain_alpha) < -0.01  # sunk by more than 1 cm
     assert lowest(pose, alpha) > -0.005
     assert abs(alpha[2] - truth_alpha[2]) < 0.05 and abs(pose[2, 3] - truth[2, 3]) < 0.004
+
+
+def test_rows_refined_in_one_batch_are_refined_as_if_alone():
+    """``refine_poses_and_scales``: a tall can seen from above and a short one (different
+    point counts, so padded), the tall one twice from two starts (one shared problem, one
+    k-d tree), round and free scales, the table on, and a row too far from its points to
+    pair at all (it stays where it started): each row as ``refine_pose_and_scale`` gives it."""
+    base, normals = cylinder(0.045, 0.06, 2000, 0)
+    tall, _ = cylinder(0.045, 0.03, 2000, 1)
+    short, _ = cylinder(0.03, 0.02, 2000, 2)
+    clouds = [tall[tall[:, 2] > 0] + [0.0, 0.0, 0.015], short[short[:, 2] > -0.005] + [0.1, 0.0, 0.01]]
+    problems = [IcpProblem(clouds[0], base, normals), IcpProblem(clouds[1], base, normals)]
+    rows = [problems[0], problems[0], problems[1], problems[1]]
+    starts = np.stack(
+        [
+            make_transform(turned("x", 8), [0.0, 0.0, 0.02]),
+            make_transform(turned("y", -6), [0.005, 0.0, 0.01]),
+            make_transform(turned("z", 20), [0.1, 0.0, 0.012]),
+            make_transform(np.eye(3), [0.5, 0.5, 0.5]),  # nothing within reach
+        ]
+    )
+    alphas = np.array([[1.0, 1.0, 1.0], [1.1, 1.1, 0.9], [0.8, 0.7, 0.5], [1.0, 1.0, 1.0]])
+    tied = np.array([True, False, True, False])
+    config, table = IcpConfig(iterations=6), TableConfig()
+    poses, sizes = refine_poses_and_scales(rows, starts, alphas, config, (0.3, 3.0), tied, True, table)
+    for c, problem in enumerate(rows):
+        alone = refine_pose_and_scale(
+            problem.observed, base, normals, starts[c], alphas[c], config, (0.3, 3.0), bool(tied[c]), True, table
+        )
+        assert np.allclose(poses[c], alone[0], atol=1e-12) and np.allclose(sizes[c], alone[1], atol=1e-12), c
+    assert np.allclose(poses[3], starts[3]) and np.array_equal(sizes[3], alphas[3])
+    assert sizes[0, 0] == sizes[0, 1] and sizes[1, 0] != sizes[1, 1]
 
 
 def test_distinct_rotations_keep_the_best_of_each_basin():

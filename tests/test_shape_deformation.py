@@ -15,7 +15,10 @@ from clutter_shape.shape.config import TemplateConfig
 from clutter_shape.shape.deform import SurfaceSampler, deform
 from clutter_shape.shape.templates import (
     Template,
+    aligned_by_group,
     build_template,
+    distinct_turns,
+    half_turns_of,
     load_templates,
     save_templates,
     template_category,
@@ -86,14 +89,6 @@ def test_gradients_recover_a_deformation(mug):
     assert abs(float(eps.detach()) - 0.2) < 0.03
 
 
-SPRAYER_CAP = (
-    "issue 38, known defect: the bottle frame's 'towards the cap' is the narrower end, and a trigger "
-    "sprayer's head end is not always narrower (5 of 21 training sprayers come out head down), so the "
-    "sprayer template is a blurred mean; fix the cap rule (the end beside the neck), then retrain"
-)
-
-
-@pytest.mark.xfail(strict=True, reason=SPRAYER_CAP)
 def test_shipped_templates_are_watertight_means_of_the_training_models():
     templates = load_templates()
     library, procedural = load_library(), load_library("procedural")
@@ -184,7 +179,7 @@ def _seen_from(points: np.ndarray, direction: np.ndarray) -> np.ndarray:
     return points[centred @ direction > -0.2 * np.abs(centred @ direction).max()]
 
 
-@pytest.mark.parametrize("style", [pytest.param(0, marks=pytest.mark.xfail(strict=True, reason=SPRAYER_CAP)), 2])
+@pytest.mark.parametrize("style", [0, 2])
 def test_the_template_fit_prefers_the_template_of_the_seen_shape(style):
     """Points seen of a procedural round bottle (style 0) or spray bottle (style 2), in the
     canonical frame: each bottle template stretched to their box, the fit score
@@ -235,9 +230,16 @@ def test_training_pairs_each_instance_with_its_nearest_template():
         mesh = generate(category, params, len(samples))
         truth = trimesh.sample.sample_surface(trimesh.Trimesh(mesh.vertices, mesh.faces), 2048, seed=0)[0]
         samples.append(ShapeSample("s", len(samples), category, truth[:100].astype(np.float32), truth))
-    keys = nearest_templates(samples, load_templates())
+    pairs = nearest_templates(samples, load_templates())
+    keys = [key for key, _ in pairs]
     assert keys[:3] == ["bottle", "bottle.sprayer", "bottle.sprayer"] and keys[3] in ("bottle", "bottle.sprayer")
     assert keys[4] == "can"
+    # The sprayer turned end for end about its axis pairs with the sprayer turned the other way.
+    turned = [ShapeSample("s", 9, "bottle", s.observed * TURN_Z_SIGNS, s.truth * TURN_Z_SIGNS) for s in samples[1:3]]
+    again = nearest_templates(turned, load_templates())
+    for (key, turn), (key_turned, turn_turned) in zip(pairs[1:3], again, strict=True):
+        assert key == key_turned == "bottle.sprayer" and np.array_equal(turn * TURN_Z_SIGNS, turn_turned)
+    assert all(np.array_equal(turn, [1, 1, 1]) for _, turn in pairs[4:])  # no turn changes a can's template
 
 
 def test_variant_templates_average_the_procedural_instances_of_their_style():
@@ -261,3 +263,54 @@ def test_variant_templates_average_the_procedural_instances_of_their_style():
     assert build_variant_templates(coarse, categories=["can"]) == ({}, {})
     with pytest.raises(ClutterShapeError, match="no procedural training model"):
         build_variant_templates(TemplateConfig(variants=(TemplateVariant("bottle", "odd", "style", 7.0),)))
+
+
+TURN_Z_SIGNS = np.array([-1.0, -1.0, 1.0], dtype=np.float32)
+
+
+def test_the_half_turns_a_template_may_take_are_those_its_group_forgives():
+    assert half_turns_of("bottle", np.array([0.1, 0.07, 0.2])) == [(), (0, 1)]  # axial: about z only
+    assert half_turns_of("mug", np.array([0.12, 0.09, 0.08])) == [()]  # the handle fixes x
+    assert half_turns_of("banana", np.array([0.2, 0.07, 0.04])) == [(), (0, 2)]  # end for end
+    assert len(half_turns_of("can", np.array([0.07, 0.07, 0.1]))) == 4  # axial_flip: all three
+    templates = load_templates()
+    sprayer, can = distinct_turns(templates["bottle.sprayer"]), distinct_turns(templates["can"])
+    assert np.array_equal(sprayer, [[1, 1, 1], [-1, -1, 1]])  # the head is on one side
+    assert np.array_equal(can, [[1, 1, 1]])  # a can looks the same turned any way
+
+
+def test_fields_turned_to_agree_before_they_are_averaged():
+    """Two copies of an L-shaped solid, one turned half about z: averaged as they come they
+    blur into a symmetric cross, turned to agree they keep the L."""
+    field = np.ones((6, 6, 4))
+    field[1:3, 1:5, 1:3] = -1.0  # the long arm along y, off centre in x
+    field[1:5, 1:2, 1:3] = -1.0  # the short arm along x
+    turned = np.flip(field, axis=(0, 1))
+    aligned = aligned_by_group([field, turned], np.ones(2), [(), (0, 1)])
+    assert np.array_equal(np.mean(aligned, axis=0), field)
+    assert not np.array_equal(np.mean([field, turned], axis=0), field)
+    assert aligned_by_group([field, turned], np.ones(2), [()])[1] is turned  # none forgiven: as they come
+
+
+def test_the_estimator_turns_the_sprayer_template_with_the_object():
+    """A held-out spray bottle's points and the same points turned half about z: the estimator
+    keeps the sprayer template both times, turned the other way the second time, and a can's
+    template is never turned."""
+    from clutter_shape.objects.procedural import generate, sample_parameters
+    from clutter_shape.shape.estimate import ShapeEstimator
+    from clutter_shape.shape.pose import Segment
+
+    rng = np.random.default_rng(4)
+    while round((params := sample_parameters("bottle", rng, held_out=True))["style"]) != 2:
+        pass
+    mesh = generate("bottle", params, 0)
+    points = trimesh.sample.sample_surface(trimesh.Trimesh(mesh.vertices, mesh.faces), 3000, seed=1)[0]
+    seen = points[points[:, 1] < 0.01]  # one side, head included
+    can = generate("can", sample_parameters("can", rng, held_out=True), 1)
+    can_points = trimesh.sample.sample_surface(trimesh.Trimesh(can.vertices, can.faces), 3000, seed=1)[0]
+    estimator = ShapeEstimator()
+    clouds = [seen, seen * TURN_Z_SIGNS, can_points[can_points[:, 1] < 0]]
+    segments = [Segment(i, c, 1.0, p) for i, (c, p) in enumerate(zip(("bottle", "bottle", "can"), clouds, strict=True))]
+    _, _, keys, turns = estimator.parameters(segments, clouds)
+    assert keys[:2] == ["bottle.sprayer", "bottle.sprayer"] and keys[2] == "can"
+    assert np.array_equal(turns[0] * TURN_Z_SIGNS, turns[1]) and np.array_equal(turns[2], [1, 1, 1])

@@ -16,7 +16,7 @@ from clutter_shape.objects.deformation import Deformation, deform_vertices
 from clutter_shape.objects.symmetry import SIGNED_PERMUTATIONS, instance_group
 from clutter_shape.pose.config import PoseEstimateConfig
 from clutter_shape.pose.hypotheses import rotation_hypotheses
-from clutter_shape.pose.icp import refine_pose_and_scale, template_samples
+from clutter_shape.pose.icp import IcpProblem, point_subset, refine_poses_and_scales, template_samples
 from clutter_shape.pose.joint_fit import CM, JointFitConfig, fit_pose_and_scale, template_bases
 from clutter_shape.pose.losses import symmetric_targets
 from clutter_shape.pose.model_io import load_pose_model
@@ -118,28 +118,25 @@ class EstimatedPose:
     ) -> tuple[list[np.ndarray], np.ndarray]:
         """Each winner refined on all of its observed points (``pose.icp``), its eps held."""
         config = self.config.icp
-        if config.iterations == 0:
+        if config.iterations == 0 or not first.segments:
             return poses, scale
-        out_poses, out_scale = [], np.array(scale, dtype=np.float64)
+        problems, tied = [], []
         for k, (segment, key) in enumerate(zip(first.segments, first.keys, strict=True)):
             vertices, _ = deform_vertices(self.bank.vertices[key].numpy(), Deformation(surface=float(first.surface[k])))
             base, normals = template_samples(vertices, self.bank.faces[key].numpy(), config.samples, config.seed)
-            tied = get_category(self.bank.category_of(key)).symmetric
-            pose, alpha = refine_pose_and_scale(
-                segment.points,
-                base,
-                normals,
-                poses[k],
-                out_scale[k],
-                config,
-                self.scale_range,
-                tied,
-                first.scale_free,
-                self.config.table,
-            )
-            out_poses.append(pose)
-            out_scale[k] = alpha
-        return out_poses, out_scale
+            problems.append(IcpProblem(point_subset(segment.points, config), base, normals))
+            tied.append(get_category(self.bank.category_of(key)).symmetric)
+        refined, alpha = refine_poses_and_scales(
+            problems,
+            np.stack(poses),
+            np.array(scale, dtype=np.float64),
+            config,
+            self.scale_range,
+            np.array(tied),
+            first.scale_free,
+            self.config.table,
+        )
+        return list(refined), alpha
 
     def _adam_refit(self, first: FirstEstimate) -> tuple[list[np.ndarray], np.ndarray]:
         config = self.config.joint_fit
@@ -254,28 +251,34 @@ class EstimatedPose:
         base, normals = self._template_samples(segment.category)
         tied = get_category(segment.category).symmetric
         icp = replace(self.config.icp, iterations=config.iterations, max_points=config.points)
-        observed = segment.points  # the subset the ICP would draw, drawn once for every candidate
-        if len(observed) > icp.max_points:
-            pick = np.random.default_rng(icp.seed).choice(len(observed), icp.max_points, replace=False)
-            observed = observed[pick]
+        # The subset the ICP would draw, drawn once: every candidate fits and is scored on it.
+        problem = IcpProblem(point_subset(segment.points, icp), base, normals)
+        refined, scales = refine_poses_and_scales(
+            [problem] * len(picks),
+            poses[picks],
+            scales[picks],
+            icp,
+            self.scale_range,
+            np.full(len(picks), tied),
+            True,
+            self.config.table,
+        )
+        placed = np.einsum("cij,csj->csi", refined[:, :3, :3], base * scales[:, None]) + refined[:, None, :3, 3]
         free, table = self.config.free_space, self.config.table
-        best, best_cost = poses[picks[0]], np.inf
-        for i in picks:
-            pose, scale = refine_pose_and_scale(
-                observed, base, normals, poses[i], scales[i], icp, self.scale_range, tied, True, table
+        cost = np.array([explained_cost(problem.observed, surface, config.cap) for surface in placed])
+        cost += table.weight * below_table_cost(placed, table)
+        if self.views and free.weight > 0:
+            cost += free.weight * free_space_cost(self.views, placed[:, : free.samples], free)
+        if coordinates is not None:
+            seen, predicted = coordinates
+            count = len(picks)
+            cost += config.agreement * disagreement(
+                refined,
+                np.repeat(seen[None], count, 0),
+                np.repeat(predicted[None], count, 0),
+                [segment.category] * count,
             )
-            placed = (base * scale) @ pose[:3, :3].T + pose[:3, 3]
-            cost = (
-                explained_cost(observed, placed, config.cap) + table.weight * below_table_cost(placed[None], table)[0]
-            )
-            if self.views and free.weight > 0:
-                cost += free.weight * free_space_cost(self.views, placed[None, : free.samples], free)[0]
-            if coordinates is not None:
-                seen, predicted = coordinates
-                cost += config.agreement * disagreement(pose[None], seen[None], predicted[None], [segment.category])[0]
-            if cost < best_cost:
-                best, best_cost = pose, cost
-        return best
+        return refined[int(np.argmin(cost))]
 
     def _template_samples(self, key: str) -> tuple[np.ndarray, np.ndarray]:
         """The ICP's samples and normals of template ``key`` undeformed (alpha 1, eps 0), cached."""

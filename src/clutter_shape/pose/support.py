@@ -50,12 +50,13 @@ def below_table_cost(surfaces: np.ndarray, config: TableConfig) -> np.ndarray:
 def table_pairs(
     surface: np.ndarray, rotation: np.ndarray, translation: np.ndarray, margin: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Which template samples ``surface`` (s, 3, canonical frame) of a pose lie more than
-    ``margin`` below the table (an (s,) mask), each one's foot on the table plane ((m, 3))
-    and the (3,) plane normal, all in the canonical frame. As a point-to-plane pair of the
-    ICP (foot, sample, normal), the residual is the sample's depth below the table, and the
-    fit moves the table relative to the object as it moves the observed points."""
-    normal = rotation[2]  # R^T e_z: the world's up in the canonical frame
-    height = surface @ normal + translation[2]
-    sunk = height < -margin
-    return sunk, surface[sunk] - height[sunk, None] * normal, normal
+    """Of C poses at once: which template samples ``surface`` (C, s, 3, canonical frame) each
+    pose (``rotation`` (C, 3, 3), ``translation`` (C, 3)) puts more than ``margin`` below the
+    table (a (C, s) mask), every sample's height above the table ((C, s), metres) and the
+    (C, 3) plane normals in the canonical frame. A sunken sample's foot on the table plane is
+    ``sample - height * normal``; as a point-to-plane pair of the ICP (foot, sample, normal),
+    the residual is the sample's depth below the table, and the fit moves the table relative
+    to the object as it moves the observed points."""
+    normal = rotation[:, 2]  # R^T e_z: the world's up in the canonical frame
+    height = np.einsum("csi,ci->cs", surface, normal) + translation[:, 2:3]
+    return height < -margin, height, normal

@@ -92,23 +92,35 @@ class ShapeEstimator:
 
     def parameters(
         self, segments: list[Segment], canonical: list[np.ndarray]
-    ) -> tuple[np.ndarray, np.ndarray, list[str]]:
-        """(k, 3) alpha, (k,) eps and the template key of each segment, from its points in its
-        canonical frame (``canonical``). A category with several templates has each one regressed
-        and fitted; the one that fits the observed points best is kept (``refine.template_fit``)."""
+    ) -> tuple[np.ndarray, np.ndarray, list[str], np.ndarray]:
+        """(k, 3) alpha, (k,) eps, the template key and (k, 3) the half turn (diagonal) of each
+        segment, from its points in its canonical frame (``canonical``).
+
+        A category with several templates has each one regressed and fitted, and so has each
+        half turn of a template that its group forgives and that changes how it looks (which
+        side a sprayer's head or a banana's stem is on, ``TemplateBank.turns``); the row that
+        fits the observed points best is kept (``refine.template_fit``). The turn is the
+        template's pose in the segment's frame, which the caller folds into the pose."""
+        unturned = np.ones((len(segments), 3))
         if self.mode == "none" or not segments:
-            return np.ones((len(segments), 3)), np.zeros(len(segments)), [s.category for s in segments]
+            return unturned, np.zeros(len(segments)), [s.category for s in segments], unturned
         points = self.model.config.input_points
         observed = np.stack(
             [fixed_count(c, points, np.random.default_rng(self.config.seed)) for c in canonical]
         ).astype(np.float32)
-        # One row per (segment, template of its category).
-        rows = [(i, key) for i, s in enumerate(segments) for key in self._candidates(s.category)]
-        owner = torch.tensor([i for i, _ in rows])
-        keys = [key for _, key in rows]
-        observed_t = torch.from_numpy(observed).to(self.device)[owner.to(self.device)]
+        # One row per (segment, template of its category, distinct half turn of that template).
+        rows = [
+            (i, key, turn)
+            for i, s in enumerate(segments)
+            for key in self._candidates(s.category)
+            for turn in self.bank.turns(key)
+        ]
+        owner = torch.tensor([i for i, _, _ in rows])
+        keys = [key for _, key, _ in rows]
+        signs = torch.from_numpy(np.stack([turn for _, _, turn in rows]).astype(np.float32))
+        observed_t = (torch.from_numpy(observed)[owner] * signs[:, None, :]).to(self.device)
         template = torch.stack([self.bank.network_points[key] for key in keys]).to(self.device)
-        category = torch.tensor([category_id(segments[i].category) for i, _ in rows], device=self.device)
+        category = torch.tensor([category_id(segments[i].category) for i, _, _ in rows], device=self.device)
         with torch.no_grad():
             outputs = self.model.network(observed_t, template, category)
         scale, surface = outputs[self.mode]
@@ -124,15 +136,16 @@ class ShapeEstimator:
             self.model.config.surface_range,
         )
         fit = torch.zeros(len(rows), device=self.device)
+        rows_of = np.bincount(owner.numpy(), minlength=len(segments))
         for key in dict.fromkeys(keys):
             group = torch.tensor([r for r, k in enumerate(keys) if k == key], device=self.device)
-            if len(self._candidates(self.bank.category_of(key))) > 1:
+            if rows_of[owner[group[0]]] > 1:
                 score = template_fit(
                     self.fit_bank, key, observed_t[group], scale[group], surface[group], self.config.choice
                 )
                 fit = fit.index_put((group,), score)
         best: dict[int, int] = {}
-        for r, (i, _) in enumerate(rows):
+        for r, (i, _, _) in enumerate(rows):
             if i not in best or float(fit[r]) < float(fit[best[i]]):
                 best[i] = r
         chosen = torch.tensor([best[i] for i in range(len(segments))], device=self.device)
@@ -140,6 +153,7 @@ class ShapeEstimator:
             scale[chosen].double().cpu().numpy(),
             surface[chosen].double().cpu().numpy(),
             [keys[best[i]] for i in range(len(segments))],
+            np.stack([rows[best[i]][2] for i in range(len(segments))]),
         )
 
     def estimate(self, segments: list[Segment], pose_source: PoseSource) -> SceneEstimate:
@@ -164,7 +178,8 @@ class ShapeEstimator:
             usable.append(segment)
             poses.append(found[segment.index])
         canonical = canonical_points(usable, poses)
-        scale, surface, keys = self.parameters(usable, canonical)
+        scale, surface, keys, turns = self.parameters(usable, canonical)
+        poses = [pose @ np.diag([*turn, 1.0]) for pose, turn in zip(poses, turns, strict=True)]
         if usable:  # an estimated pose is fitted again with the scale (a known one stays)
             scale_free = self.mode in ("full", "scale")
             poses, scale = pose_source.refit(FirstEstimate(usable, poses, scale, surface, keys, scale_free))

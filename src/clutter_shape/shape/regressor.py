@@ -20,7 +20,7 @@ from clutter_shape.objects.categories import CATEGORIES
 from clutter_shape.shape.config import RegressorConfig
 from clutter_shape.shape.deform import SurfaceSampler, deform
 from clutter_shape.shape.gcn import GraphConv, SurfaceConv, graph_max_pool, knn, neighbour_directions
-from clutter_shape.shape.templates import Template
+from clutter_shape.shape.templates import Template, distinct_turns
 
 LEARNT_MODES = ("full", "scale", "surface")
 COORDINATE_SCALE = 10.0
@@ -50,6 +50,14 @@ class TemplateBank:
             n: self.vertices[n][farthest_points(t.vertices, template_points)] for n, t in templates.items()
         }
         self.samplers = {n: SurfaceSampler(self.faces[n], sample_count, seed) for n in templates}
+        self._turns: dict[str, np.ndarray] = {}
+
+    def turns(self, key: str) -> np.ndarray:
+        """(k, 3) diagonals of the half turns worth trying for a template, the identity first
+        (``templates.distinct_turns``), computed on first use."""
+        if key not in self._turns:
+            self._turns[key] = distinct_turns(self.templates[key])
+        return self._turns[key]
 
     def __contains__(self, category: str) -> bool:
         return any(t.category == category for t in self.templates.values())

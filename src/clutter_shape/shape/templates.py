@@ -132,6 +132,78 @@ def _decimate(mesh: trimesh.Trimesh, max_vertices: int) -> trimesh.Trimesh:
     raise ClutterShapeError(f"could not simplify a template to {max_vertices} watertight vertices")
 
 
+HALF_TURNS = {"x": (1, 2), "y": (0, 2), "z": (0, 1)}
+"""The half turn about each frame axis, as the two axes it reverses: on a centred grid, a
+field turned by it is the field reversed along those two grid axes."""
+ALIGN_PASSES = 2
+TURN_SAMPLES = 20_000
+TURN_TOLERANCE = 0.003
+"""Metres: a forgiven half turn counts as a distinct pose of a template when the turned
+surface lies this far from the surface on average (20k samples). Sampling alone gives about
+1-1.8 mm on the shipped templates; a sprayer's head or a banana's stem gives over 5 mm."""
+
+
+def half_turns_of(category: str, extent: np.ndarray) -> list[tuple[int, ...]]:
+    """The half turns about the frame's axes (as axes to reverse, ``()`` the identity, first)
+    that the category's symmetry group forgives: the poses a template may take without
+    changing what the estimator and the metrics call its frame. A mug's handle counts as
+    seen (its group is ``none``)."""
+    from clutter_shape.objects.symmetry import TURN_X, TURN_Y, TURN_Z, instance_group
+
+    group = instance_group(category, extent, handle_visible=True)
+    turns = {"x": TURN_X, "y": TURN_Y, "z": TURN_Z}
+    forgiven = [HALF_TURNS[a] for a, turn in turns.items() if float(group.rotation_error(turn, np.eye(3))) < 1e-6]
+    return [(), *forgiven]
+
+
+def turn_signs(axes: tuple[int, ...]) -> np.ndarray:
+    """(3,) float64: the half turn reversing ``axes`` as the diagonal of its rotation matrix."""
+    signs = np.ones(3)
+    signs[list(axes)] = -1.0
+    return signs
+
+
+def distinct_turns(template: Template) -> np.ndarray:
+    """(k, 3) diagonals of the forgiven half turns under which ``template`` looks different
+    (``TURN_TOLERANCE``), the identity first: the template poses worth trying against an
+    instance whose frame the group leaves free (which way a sprayer's head points)."""
+    turns = [turn_signs(axes) for axes in half_turns_of(template.category, template.extent)]
+    if len(turns) == 1:
+        return np.stack(turns)
+    points = trimesh.sample.sample_surface(template.mesh, TURN_SAMPLES, seed=0)[0]
+    tree = cKDTree(points)
+    kept = [turns[0]] + [t for t in turns[1:] if tree.query(points * t)[0].mean() > TURN_TOLERANCE]
+    return np.stack(kept)
+
+
+def aligned_by_group(fields: list[np.ndarray], weights: np.ndarray, flips: list[tuple[int, ...]]) -> list[np.ndarray]:
+    """Each signed-distance field turned by the forgiven half turn (``flips``) that brings it
+    closest (L2) to the weighted mean of the others.
+
+    The frame rules fix the axes but leave some senses free: a trigger sprayer's head may
+    point to +x or to -x, both the same pose under the bottle's group. Averaged as they come,
+    heads on both sides blur into a plain bottle; turned to agree first, they keep one head.
+    A greedy pass against the running mean, then passes against the mean of all the others."""
+    weights = np.asarray(weights, dtype=np.float64)
+    if len(flips) == 1 or len(fields) == 1:
+        return list(fields)
+    options = [[np.flip(f, axis=axes) if axes else f for axes in flips] for f in fields]
+    choice = [0] * len(fields)
+    total = np.zeros_like(fields[0])
+    for i, candidates in enumerate(options):
+        if i:
+            reference = total / weights[:i].sum()
+            choice[i] = int(np.argmin([np.square(c - reference).sum() for c in candidates]))
+        total += weights[i] * candidates[choice[i]]
+    for _ in range(ALIGN_PASSES - 1):
+        for i, candidates in enumerate(options):
+            rest = total - weights[i] * candidates[choice[i]]
+            reference = rest / (weights.sum() - weights[i])
+            choice[i] = int(np.argmin([np.square(c - reference).sum() for c in candidates]))
+            total = rest + weights[i] * candidates[choice[i]]
+    return [candidates[k] for candidates, k in zip(options, choice, strict=True)]
+
+
 def build_template(
     category: str,
     meshes: list[trimesh.Trimesh],
@@ -158,13 +230,13 @@ def build_template(
     axes = [origin[i] + cell * np.arange(counts[i]) for i in range(3)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
     shape = tuple(int(c) for c in counts)
-    total = np.zeros(len(grid))
-    for i, mesh in enumerate(meshes):
+    fields = []
+    for mesh in meshes:
         centred = np.asarray(mesh.vertices) - 0.5 * (mesh.bounds[0] + mesh.bounds[1])
         stretched = trimesh.Trimesh(centred * (mean_extent / mesh.extents), mesh.faces, process=False)
-        distance = _signed_distance(stretched, grid, shape, cell, config)
-        total += distance if share is None else share[i] * distance
-    field = (total / (len(meshes) if share is None else share.sum())).reshape(shape)
+        fields.append(_signed_distance(stretched, grid, shape, cell, config).reshape(shape))
+    share = np.ones(len(meshes)) if share is None else share
+    field = np.average(aligned_by_group(fields, share, half_turns_of(category, mean_extent)), axis=0, weights=share)
     field[[0, -1], :, :] = field[:, [0, -1], :] = field[:, :, [0, -1]] = cell  # closed surfaces only
     vertices, faces, _, _ = marching_cubes(field, level=0.0, spacing=(cell, cell, cell))
     mesh = _decimate(_largest_component(trimesh.Trimesh(vertices + origin, faces, process=True)), config.max_vertices)

@@ -4,6 +4,7 @@ and the true shape, summed over the three heads; validation CD per head after ev
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 from pathlib import Path
 
@@ -21,7 +22,7 @@ from clutter_shape.shape.config import RegressorConfig, ShapeTrainConfig
 from clutter_shape.shape.model_io import save_shape_model
 from clutter_shape.shape.regressor import LEARNT_MODES, ShapeRegressor, TemplateBank, deformed_samples
 from clutter_shape.shape.samples import ShapeSample, fixed_count, load_shape_samples
-from clutter_shape.shape.templates import Template, load_templates
+from clutter_shape.shape.templates import Template, distinct_turns, load_templates
 from clutter_shape.training import Batch, Epochs, Run, fit
 
 CM = 100.0
@@ -57,33 +58,46 @@ def augment(
     return observed.astype(np.float32), truth.astype(np.float32)
 
 
-def nearest_templates(samples: list[ShapeSample], templates: dict[str, Template], points: int = 1024) -> list[str]:
-    """Per sample, the key of its category's template that its true shape is nearest to (each
-    template stretched per axis to the truth's box; chamfer both ways): the template training
-    pairs it with, the one the estimator's fit should pick. One template: its key."""
-    keys: dict[str, list[str]] = {}
-    for key, template in templates.items():
-        keys.setdefault(template.category, []).append(key)
+def nearest_templates(
+    samples: list[ShapeSample], templates: dict[str, Template], points: int = 1024
+) -> list[tuple[str, np.ndarray]]:
+    """Per sample, the key of its category's template that its true shape is nearest to and
+    the template's half turn (diagonal (3,), ``templates.distinct_turns``) that brings it
+    nearest (each template stretched per axis to the truth's box; chamfer both ways): what
+    training pairs it with, what the estimator's fit should pick. One template that no
+    forgiven turn changes: that key and the identity."""
+    options: dict[str, list[tuple[str, np.ndarray]]] = {}
     clouds = {}
     for key, template in templates.items():
-        if len(keys[template.category]) > 1:
-            surface = trimesh.sample.sample_surface(template.mesh, points, seed=0)[0]
-            clouds[key] = (surface - 0.5 * (surface.min(axis=0) + surface.max(axis=0))) / np.ptp(surface, axis=0)
+        for turn in distinct_turns(template):
+            options.setdefault(template.category, []).append((key, turn))
+    for choices in options.values():
+        if len(choices) > 1:
+            for key in dict.fromkeys(k for k, _ in choices):
+                surface = trimesh.sample.sample_surface(templates[key].mesh, points, seed=0)[0]
+                clouds[key] = (surface - 0.5 * (surface.min(axis=0) + surface.max(axis=0))) / np.ptp(surface, axis=0)
     chosen = []
     for sample in samples:
-        options = keys.get(sample.category, [sample.category])
-        if len(options) == 1:
-            chosen.append(options[0])
+        choices = options.get(sample.category, [(sample.category, np.ones(3))])
+        if len(choices) == 1:
+            chosen.append(choices[0])
             continue
         truth = sample.truth - 0.5 * (sample.truth.min(axis=0) + sample.truth.max(axis=0))
         extent = np.ptp(sample.truth, axis=0)
         tree = cKDTree(truth)
-        costs = []
-        for key in options:
-            stretched = clouds[key] * extent
-            costs.append(chamfer_distance(stretched, truth, tree_b=tree))
-        chosen.append(options[int(np.argmin(costs))])
+        costs = [chamfer_distance(clouds[key] * turn * extent, truth, tree_b=tree) for key, turn in choices]
+        chosen.append(choices[int(np.argmin(costs))])
     return chosen
+
+
+def turned_sample(sample: ShapeSample, turn: np.ndarray) -> ShapeSample:
+    """``sample`` seen in its frame turned by the half turn ``turn`` (diagonal (3,)), which its
+    group forgives: the frame in which its paired template lies as it does."""
+    if np.all(turn == 1):
+        return sample
+    pose = None if sample.T_world_obj is None else sample.T_world_obj @ np.diag([*turn, 1.0])
+    flip = turn.astype(np.float32)
+    return dataclasses.replace(sample, observed=sample.observed * flip, truth=sample.truth * flip, T_world_obj=pose)
 
 
 def batch_loss(
@@ -207,9 +221,12 @@ class _ShapeHooks:
         val_samples: list[ShapeSample],
     ):
         self.train, self.config, self.templates = train, config, templates
-        self.train_samples, self.val_samples = train_samples, val_samples
-        self.train_keys = nearest_templates(train_samples, templates)
-        self.val_keys = nearest_templates(val_samples, templates)
+        train_pairs = nearest_templates(train_samples, templates)
+        val_pairs = nearest_templates(val_samples, templates)
+        self.train_keys = [key for key, _ in train_pairs]
+        self.val_keys = [key for key, _ in val_pairs]
+        self.train_samples = [turned_sample(s, turn) for s, (_, turn) in zip(train_samples, train_pairs, strict=True)]
+        self.val_samples = [turned_sample(s, turn) for s, (_, turn) in zip(val_samples, val_pairs, strict=True)]
 
     def examples(self) -> int:
         return len(self.train_samples)
