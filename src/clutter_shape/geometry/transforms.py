@@ -21,9 +21,10 @@ def invert_transform(transform: np.ndarray) -> np.ndarray:
 
 
 def transform_points(transform: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Apply a (4, 4) transform to (n, 3) points; returns (n, 3) float64."""
+    """Apply a (4, 4) transform to (n, 3) points, or a stack (..., 4, 4) to a stack of point
+    sets (..., n, 3), each set by its own; returns float64 points."""
     points = np.asarray(points, dtype=np.float64)
-    return points @ transform[:3, :3].T + transform[:3, 3]
+    return points @ np.swapaxes(transform[..., :3, :3], -1, -2) + transform[..., None, :3, 3]
 
 
 def rotation_z(angle: float) -> np.ndarray:

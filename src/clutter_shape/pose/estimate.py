@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from clutter_shape.geometry.transforms import make_transform
+from clutter_shape.geometry.transforms import make_transform, transform_points
 from clutter_shape.objects.categories import category_id, get_category
 from clutter_shape.objects.deformation import Deformation, deform_vertices
 from clutter_shape.objects.symmetry import SIGNED_PERMUTATIONS, instance_group
@@ -263,7 +263,7 @@ class EstimatedPose:
             True,
             self.config.table,
         )
-        placed = np.einsum("cij,csj->csi", refined[:, :3, :3], base * scales[:, None]) + refined[:, None, :3, 3]
+        placed = transform_points(refined, base * scales[:, None])
         free, table = self.config.free_space, self.config.table
         cost = np.array([explained_cost(problem.observed, surface, config.cap) for surface in placed])
         cost += table.weight * below_table_cost(placed, table)
@@ -338,7 +338,7 @@ def hypothesis_surfaces(
     ``alpha[i]`` (3,) and placed at ``poses[i]`` (4, 4): the template's fixed uniform samples."""
     base = template_bases(bank, keys, torch.zeros(len(keys), dtype=torch.float64)).numpy()[:, :count]
     local = base * alpha[:, None, :]
-    return np.einsum("mij,msj->msi", poses[:, :3, :3], local) + poses[:, None, :3, 3]
+    return transform_points(poses, local)
 
 
 def fit_rows(

@@ -140,7 +140,8 @@ TURN_SAMPLES = 20_000
 TURN_TOLERANCE = 0.003
 """Metres: a forgiven half turn counts as a distinct pose of a template when the turned
 surface lies this far from the surface on average (20k samples). Sampling alone gives about
-1-1.8 mm on the shipped templates; a sprayer's head or a banana's stem gives over 5 mm."""
+1-1.8 mm on the shipped templates; a sprayer's head or a banana's stem gives over 5 mm
+(``python benchmarks/template_turns.py``)."""
 
 
 def half_turns_of(category: str, extent: np.ndarray) -> list[tuple[int, ...]]:
@@ -163,17 +164,24 @@ def turn_signs(axes: tuple[int, ...]) -> np.ndarray:
     return signs
 
 
+def turn_distances(template: Template) -> list[tuple[np.ndarray, float]]:
+    """Each half turn that the template's group forgives, other than the identity, as its
+    diagonal (3,), with the mean distance (m) from the turned surface to the surface
+    (``TURN_SAMPLES`` samples): how far the turn moves what the template looks like."""
+    turns = [turn_signs(axes) for axes in half_turns_of(template.category, template.extent)[1:]]
+    if not turns:
+        return []
+    points = trimesh.sample.sample_surface(template.mesh, TURN_SAMPLES, seed=0)[0]
+    tree = cKDTree(points)
+    return [(turn, float(tree.query(points * turn)[0].mean())) for turn in turns]
+
+
 def distinct_turns(template: Template) -> np.ndarray:
     """(k, 3) diagonals of the forgiven half turns under which ``template`` looks different
     (``TURN_TOLERANCE``), the identity first: the template poses worth trying against an
     instance whose frame the group leaves free (which way a sprayer's head points)."""
-    turns = [turn_signs(axes) for axes in half_turns_of(template.category, template.extent)]
-    if len(turns) == 1:
-        return np.stack(turns)
-    points = trimesh.sample.sample_surface(template.mesh, TURN_SAMPLES, seed=0)[0]
-    tree = cKDTree(points)
-    kept = [turns[0]] + [t for t in turns[1:] if tree.query(points * t)[0].mean() > TURN_TOLERANCE]
-    return np.stack(kept)
+    moved = [turn for turn, distance in turn_distances(template) if distance > TURN_TOLERANCE]
+    return np.stack([np.ones(3), *moved])
 
 
 def aligned_by_group(fields: list[np.ndarray], weights: np.ndarray, flips: list[tuple[int, ...]]) -> list[np.ndarray]:
